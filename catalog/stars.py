@@ -1,0 +1,140 @@
+"""A table of catalog stars and their propagation to an observation epoch."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+from astropy.time import Time
+
+from catalog.photometry import teff_from_bv
+from sim.attitude import radec_to_unit
+from sim.errors import StarsmearError
+
+__all__ = ["StarTable", "julian_year_tt", "DEFAULT_EPOCH", "MAS_TO_RAD"]
+
+#: Mid-exposure instant of the paper's field test night (UTC).
+DEFAULT_EPOCH = "2021-07-31T16:00:00"
+MAS_TO_RAD = np.pi / (180.0 * 3600.0 * 1000.0)
+
+
+def julian_year_tt(epoch: str | float | Time) -> float:
+    """A Julian epoch (TT) from an ISO-8601 UTC string, a Time, or a number (Julian year)."""
+    if isinstance(epoch, int | float):
+        return float(epoch)
+    if isinstance(epoch, Time):
+        return float(epoch.tt.jyear)
+    try:
+        t = Time(epoch, format="isot", scale="utc")
+    except ValueError:
+        raise StarsmearError(
+            f"epoch {epoch!r} is not an ISO-8601 UTC time such as 2021-07-31T16:00:00"
+        ) from None
+    return float(t.tt.jyear)
+
+
+@dataclass(frozen=True, eq=False)
+class StarTable:
+    """Catalog stars as equal-length arrays.
+
+    Attributes
+    ----------
+    ids : (n,) int64
+        Catalog identifiers (HIP numbers for Hipparcos).
+    ra_rad, dec_rad : (n,) float64
+        ICRS position at ``epoch_jyear``.
+    pmra_mas_yr : (n,) float64
+        Proper motion in RA, mu_alpha* = mu_alpha cos(dec).
+    pmdec_mas_yr : (n,) float64
+        Proper motion in Dec.
+    vmag : (n,) float64
+        Johnson V.
+    b_v : (n,) float64
+        Johnson B-V (0.65, a solar colour, where unknown).
+    epoch_jyear : float
+        Epoch of the positions (Julian year, TT); J1991.25 for Hipparcos.
+    """
+
+    ids: np.ndarray
+    ra_rad: np.ndarray
+    dec_rad: np.ndarray
+    pmra_mas_yr: np.ndarray
+    pmdec_mas_yr: np.ndarray
+    vmag: np.ndarray
+    b_v: np.ndarray
+    epoch_jyear: float
+    name: str = "catalog"
+
+    def __post_init__(self) -> None:
+        n = len(self.ids)
+        for f in ("ra_rad", "dec_rad", "pmra_mas_yr", "pmdec_mas_yr", "vmag", "b_v"):
+            if len(getattr(self, f)) != n:
+                raise ValueError(f"StarTable.{f} has the wrong length")
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @cached_property
+    def teff_k(self) -> np.ndarray:
+        """Effective temperature from B-V (Ballesteros 2012)."""
+        return teff_from_bv(self.b_v)
+
+    def subset(self, index) -> StarTable:
+        return StarTable(ids=self.ids[index], ra_rad=self.ra_rad[index],
+                         dec_rad=self.dec_rad[index], pmra_mas_yr=self.pmra_mas_yr[index],
+                         pmdec_mas_yr=self.pmdec_mas_yr[index], vmag=self.vmag[index],
+                         b_v=self.b_v[index], epoch_jyear=self.epoch_jyear, name=self.name)
+
+    @cached_property
+    def unit_vectors(self) -> np.ndarray:
+        """(n, 3) ICRS unit vectors at the catalog epoch."""
+        return radec_to_unit(self.ra_rad, self.dec_rad)
+
+    def unit_vectors_at(self, epoch, index=None) -> np.ndarray:
+        """(n, 3) ICRS unit vectors propagated to ``epoch`` with proper motion.
+
+        The star moves on a straight line in space with zero radial velocity,
+        u(t) = normalise(u0 + dt (mu_a* p + mu_d q)), with p, q the local east
+        and north unit vectors: the rigorous model (ESA 1997, Vol. 1, 1.5.5)
+        with the radial velocity set to zero, which makes it independent of
+        the parallax.
+        """
+        sel = slice(None) if index is None else index
+        ra, dec = self.ra_rad[sel], self.dec_rad[sel]
+        dt = julian_year_tt(epoch) - self.epoch_jyear
+        u0 = self.unit_vectors[sel]
+        sa, ca, sd, cd = np.sin(ra), np.cos(ra), np.sin(dec), np.cos(dec)
+        p = np.stack([-sa, ca, np.zeros_like(ra)], axis=-1)
+        q = np.stack([-sd * ca, -sd * sa, cd], axis=-1)
+        mu = (self.pmra_mas_yr[sel, None] * p + self.pmdec_mas_yr[sel, None] * q) * MAS_TO_RAD
+        u = u0 + dt * mu
+        return u / np.linalg.norm(u, axis=-1, keepdims=True)
+
+
+def _kdtree(table: StarTable):
+    from scipy.spatial import cKDTree
+
+    tree = table.__dict__.get("_kdtree")
+    if tree is None:
+        tree = cKDTree(table.unit_vectors)
+        object.__setattr__(table, "_kdtree", tree)
+    return tree
+
+
+def cone_search(table: StarTable, axis, radius_rad: float, *, epoch=None) -> np.ndarray:
+    """Indices of the stars within ``radius_rad`` of ``axis`` (ICRS unit vector).
+
+    With ``epoch``, the search radius is widened by the largest proper-motion
+    displacement so that no star that moves into the cone is missed (the
+    caller tests the propagated positions).
+    """
+    pad = 0.0
+    if epoch is not None and len(table):
+        dt = abs(julian_year_tt(epoch) - table.epoch_jyear)
+        pm = np.hypot(table.pmra_mas_yr, table.pmdec_mas_yr)
+        pad = float(pm.max()) * MAS_TO_RAD * dt
+    r = min(radius_rad + pad, np.pi)
+    chord = 2.0 * np.sin(r / 2.0)
+    idx = _kdtree(table).query_ball_point(np.asarray(axis, dtype=float), chord)
+    return np.sort(np.asarray(idx, dtype=np.int64))

@@ -1,0 +1,63 @@
+"""``starsmear catalog``: the guide stars on the detector, as CSV."""
+
+from __future__ import annotations
+
+import csv
+import sys
+
+import numpy as np
+
+from experiments.commands.common import add_pointing_arguments, finite_float, load_sensor
+
+NAME = "catalog"
+HELP = "list the guide stars on the detector for a pointing (CSV: hip, ra_deg, dec_deg, vmag, x, y)"
+
+
+def add_arguments(p) -> None:
+    add_pointing_arguments(p)
+    p.add_argument("--mag-limit", type=float, default=6.38, metavar="V",
+                   help="faintest guide-star V magnitude (default 6.38, the paper's)")
+    p.add_argument("--mag-bright", type=float, default=-0.62, metavar="V",
+                   help="brightest guide-star V magnitude (default -0.62, the paper's)")
+    p.add_argument("--catalog", default=None, metavar="FILE",
+                   help="a user catalog (CSV or ECSV with ra, dec, vmag; see README) "
+                        "instead of Hipparcos-2")
+    p.add_argument("-o", "--output", default=None, metavar="FILE.csv",
+                   help="write the CSV here instead of standard output")
+
+
+def run(args) -> int:
+    from catalog.field import stars_in_field
+    from catalog.load import load_catalog
+    from catalog.stars import DEFAULT_EPOCH
+    from experiments.commands.common import atomic_output
+    from sim.attitude import attitude_from_radec_roll, unit_to_radec
+    from sim.camera import project
+
+    for name in ("ra", "dec", "roll", "mag_limit", "mag_bright"):
+        finite_float(f"--{name.replace('_', '-')}", getattr(args, name))
+    sensor = load_sensor(args.sensor)
+    epoch = args.epoch or DEFAULT_EPOCH
+    cat = load_catalog(args.catalog)
+    C = attitude_from_radec_roll(np.radians(args.ra), np.radians(args.dec), np.radians(args.roll))
+    field = stars_in_field(cat, C, sensor, epoch=epoch, max_vmag=args.mag_limit, margin_px=0.0)
+    x, y = project(sensor, field.u_icrs @ C.T)
+    on = ((x >= -0.5) & (x < sensor.width_px - 0.5) & (y >= -0.5) & (y < sensor.height_px - 0.5)
+          & (field.vmag >= args.mag_bright) & (field.vmag <= args.mag_limit))
+    order = np.argsort(field.vmag[on], kind="stable")
+    ra, dec = unit_to_radec(field.u_icrs[on][order])
+    rows = zip(field.ids[on][order], np.degrees(ra), np.degrees(dec), field.vmag[on][order],
+               x[on][order], y[on][order])
+
+    def write(fh):
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(["hip", "ra_deg", "dec_deg", "vmag", "x", "y"])
+        for hip, r, d, v, xx, yy in rows:
+            w.writerow([int(hip), f"{r:.8f}", f"{d:.8f}", f"{v:.3f}", f"{xx:.4f}", f"{yy:.4f}"])
+
+    if args.output:
+        with atomic_output(args.output) as tmp, open(tmp, "w", newline="") as fh:
+            write(fh)
+    else:
+        write(sys.stdout)
+    return 0

@@ -1,0 +1,184 @@
+"""Attitude: RA/Dec/roll <-> rotation matrices, and body-rate propagation.
+
+An attitude is the 3 x 3 rotation matrix ``C`` that takes a unit vector in
+ICRS to the sensor frame, ``s = C @ u``.  Its rows are the sensor axes in
+ICRS.  The sensor frame: +z is the boresight (towards the sky), +x along
+increasing column, +y along increasing row.
+
+At roll 0 image "up" (-y) points to celestial north and +x to celestial
+west.  ``roll`` is a right-handed rotation of the sensor about its own +z:
+the sensor axes become x' = cos(r) x + sin(r) y, y' = -sin(r) x + cos(r) y,
+so the sky appears turned by -roll in the image.
+
+A body rate omega (rad/s, about the sensor's own axes, relative to inertial
+space) moves a star's direction in the sensor frame as ds/dt = -omega x s,
+i.e. dC/dt = -[omega x] C.  Time ``t`` is measured from mid-exposure.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from sim.errors import StarsmearError
+
+__all__ = [
+    "AngularMotion",
+    "attitude_from_radec_roll",
+    "radec_roll_from_attitude",
+    "radec_to_unit",
+    "unit_to_radec",
+    "propagate",
+]
+
+
+def radec_to_unit(ra_rad, dec_rad) -> np.ndarray:
+    """Unit vectors (..., 3) of ICRS directions given in radians."""
+    ra = np.asarray(ra_rad, dtype=float)
+    dec = np.asarray(dec_rad, dtype=float)
+    cd = np.cos(dec)
+    return np.stack([cd * np.cos(ra), cd * np.sin(ra), np.sin(dec)], axis=-1)
+
+
+def unit_to_radec(v) -> tuple[np.ndarray, np.ndarray]:
+    """RA in [0, 2 pi) and Dec (radians) of vectors (..., 3)."""
+    v = np.asarray(v, dtype=float)
+    ra = np.mod(np.arctan2(v[..., 1], v[..., 0]), 2 * np.pi)
+    dec = np.arctan2(v[..., 2], np.hypot(v[..., 0], v[..., 1]))
+    return ra, dec
+
+
+def attitude_from_radec_roll(ra_rad: float, dec_rad: float, roll_rad: float = 0.0) -> np.ndarray:
+    """The attitude matrix (ICRS -> sensor) pointing the boresight at (ra, dec).
+
+    Raises
+    ------
+    StarsmearError
+        For a non-finite angle or |dec| > 90 deg.
+    """
+    for name, v in (("ra", ra_rad), ("dec", dec_rad), ("roll", roll_rad)):
+        if not np.isfinite(v):
+            raise StarsmearError(f"{name} must be a finite angle, got {v!r}")
+    if abs(dec_rad) > np.pi / 2 + 1e-12:
+        raise StarsmearError(f"dec must lie in [-90, 90] deg, got {np.degrees(dec_rad):g}")
+    sa, ca = np.sin(ra_rad), np.cos(ra_rad)
+    sd, cd = np.sin(dec_rad), np.cos(dec_rad)
+    boresight = np.array([cd * ca, cd * sa, sd])
+    if cd < 1e-12:  # at a pole "north" is undefined: take RA as the azimuth reference
+        east = np.array([-sa, ca, 0.0])
+        north = np.cross(boresight, east)
+    else:
+        east = np.array([-sa, ca, 0.0])
+        north = np.array([-sd * ca, -sd * sa, cd])
+    x0, y0 = -east, -north  # roll 0: +x west, +y south (image up = north)
+    cr, sr = np.cos(roll_rad), np.sin(roll_rad)
+    x = cr * x0 + sr * y0
+    y = -sr * x0 + cr * y0
+    return np.vstack([x, y, boresight])
+
+
+def radec_roll_from_attitude(C: np.ndarray) -> tuple[float, float, float]:
+    """Inverse of :func:`attitude_from_radec_roll`: (ra, dec, roll) in radians."""
+    C = np.asarray(C, dtype=float)
+    z = C[2]
+    ra, dec = unit_to_radec(z)
+    ra, dec = float(ra), float(dec)
+    east = np.array([-np.sin(ra), np.cos(ra), 0.0])
+    north = np.cross(z, east)
+    # x = cos r (-east) + sin r (-north)
+    roll = float(np.arctan2(-C[0] @ north, -C[0] @ east))
+    return ra, dec, roll
+
+
+@dataclass(frozen=True, kw_only=True)
+class AngularMotion:
+    """The body's angular motion about the sensor axes during an exposure.
+
+    omega(t) = rate + accel * t + sum_i jitter_amp_i * 2 pi f_i cos(2 pi f_i t + phase_i)
+
+    i.e. the jitter is a sinusoidal angular displacement of amplitude
+    ``jitter_amp_rad`` (per axis) at ``jitter_freq_hz``.  ``t`` is seconds
+    from the reference instant (mid-exposure of frame 0).
+
+    Parameters
+    ----------
+    rate_rad_s : (3,) array
+        Constant body rate (rad/s).
+    accel_rad_s2 : (3,) array
+        Constant angular acceleration (rad/s^2).
+    jitter_amp_rad, jitter_freq_hz, jitter_phase_rad : (3,) arrays
+        Per-axis sinusoidal jitter.
+    """
+
+    rate_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    accel_rad_s2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    jitter_amp_rad: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    jitter_freq_hz: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    jitter_phase_rad: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self) -> None:
+        for name in ("rate_rad_s", "accel_rad_s2", "jitter_amp_rad", "jitter_freq_hz",
+                     "jitter_phase_rad"):
+            v = np.asarray(getattr(self, name), dtype=float).reshape(-1)
+            if v.shape != (3,):
+                raise StarsmearError(f"{name} needs three components (x, y, z)")
+            if not np.all(np.isfinite(v)):
+                raise StarsmearError(f"{name} must be finite, got {v.tolist()}")
+            object.__setattr__(self, name, v)
+        if np.any(self.jitter_freq_hz < 0):
+            raise StarsmearError("jitter frequencies must not be negative")
+
+    @classmethod
+    def constant(cls, rate_rad_s) -> AngularMotion:
+        return cls(rate_rad_s=np.asarray(rate_rad_s, dtype=float))
+
+    @property
+    def is_constant(self) -> bool:
+        return not (np.any(self.accel_rad_s2) or np.any(self.jitter_amp_rad * self.jitter_freq_hz))
+
+    def omega(self, t) -> np.ndarray:
+        """Body rate (..., 3) in rad/s at times t (s)."""
+        t = np.asarray(t, dtype=float)[..., None]
+        w = 2 * np.pi * self.jitter_freq_hz
+        return (self.rate_rad_s + self.accel_rad_s2 * t
+                + self.jitter_amp_rad * w * np.cos(w * t + self.jitter_phase_rad))
+
+
+def propagate(C_ref: np.ndarray, motion: AngularMotion, t, *, max_step_s: float = 2e-4) -> np.ndarray:
+    """Attitudes (..., 3, 3) at times ``t`` (s from the reference instant).
+
+    Constant rate: the exact rotation ``C(t) = R(-omega t) C_ref``.  Otherwise
+    the body rate is integrated with the midpoint rule on steps of at most
+    ``max_step_s`` (second-order; the error is far below 1e-6 px for the
+    rates and accelerations of star trackers).
+    """
+    C_ref = np.asarray(C_ref, dtype=float)
+    t = np.asarray(t, dtype=float)
+    flat = t.reshape(-1)
+    if motion.is_constant:
+        rot = Rotation.from_rotvec(-np.outer(flat, motion.rate_rad_s))
+        out = rot.as_matrix() @ C_ref
+        return out.reshape(t.shape + (3, 3))
+    out = np.empty((flat.size, 3, 3))
+    # integrate outwards from t = 0 in both directions, visiting sorted times
+    order = np.argsort(flat)
+    for sign in (1.0, -1.0):
+        idx = order[flat[order] >= 0] if sign > 0 else order[flat[order] < 0][::-1]
+        C = C_ref.copy()
+        t_now = 0.0
+        for i in idx:
+            target = flat[i]
+            span = target - t_now
+            n = max(1, int(np.ceil(abs(span) / max_step_s)))
+            if span != 0.0:
+                edges = t_now + span * np.arange(n + 1) / n
+                mids = 0.5 * (edges[:-1] + edges[1:])
+                dts = np.diff(edges)
+                steps = Rotation.from_rotvec(-motion.omega(mids) * dts[:, None]).as_matrix()
+                for R in steps:
+                    C = R @ C
+            t_now = target
+            out[i] = C
+    return out.reshape(t.shape + (3, 3))

@@ -1,0 +1,8 @@
+"""The one exception type that means "the user asked for something impossible"."""
+
+
+class StarsmearError(ValueError):
+    """A user error: bad option, unreadable or malformed file, impossible sensor.
+
+    The CLI prints ``starsmear: error: <message>`` and exits with status 2.
+    """
