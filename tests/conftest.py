@@ -1,0 +1,43 @@
+"""Shared fixtures.  The catalog cache goes to a per-session temporary folder so
+that tests never touch the user's cache and always exercise the parse + cache path."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _cache_dir(tmp_path_factory):
+    path = tmp_path_factory.mktemp("starsmear-cache")
+    old = os.environ.get("STARSMEAR_CACHE_DIR")
+    os.environ["STARSMEAR_CACHE_DIR"] = str(path)
+    yield path
+    if old is None:
+        os.environ.pop("STARSMEAR_CACHE_DIR", None)
+    else:
+        os.environ["STARSMEAR_CACHE_DIR"] = old
+
+
+@pytest.fixture(scope="session")
+def hipparcos(_cache_dir):
+    from catalog.hipparcos import load_hipparcos
+
+    return load_hipparcos()
+
+
+@pytest.fixture()
+def run_cli(capsys):
+    """Run ``starsmear`` in-process; returns (exit code, stdout, stderr)."""
+    from experiments.cli import main
+
+    def run(*argv):
+        try:
+            code = main([str(a) for a in argv])
+        except SystemExit as exc:  # argparse errors
+            code = exc.code
+        out, err = capsys.readouterr()
+        return code, out, err
+
+    return run
