@@ -1,0 +1,103 @@
+"""``starsmear sweep``: a grid of rates x exposures x methods, locally or on Dask."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from sim.errors import StarsmearError
+
+NAME = "sweep"
+HELP = ("run a grid of angular rates x exposures x methods (one row per cell), "
+        "in parallel on Dask, resumable")
+
+
+def _floats(name):
+    def parse(text):
+        try:
+            vals = [float(t) for t in text.split(",") if t.strip()]
+        except ValueError:
+            raise StarsmearError(f"{name} takes comma-separated numbers, got {text!r}") from None
+        if not vals:
+            raise StarsmearError(f"{name} is empty")
+        return vals
+    return parse
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--grid", metavar="GRID.toml",
+                   help="grid file (same schema as experiments/table*.toml); options below override it")
+    p.add_argument("--rates", metavar="R1,R2,...", help="composite angular rates (deg/s)")
+    p.add_argument("--exposures-ms", metavar="E1,E2,...", help="exposures (ms)")
+    p.add_argument("--methods", metavar="M1,M2,...", help="extraction methods (see `starsmear extract --help`)")
+    p.add_argument("--rate-axis-deg", metavar="A1,A2,...",
+                   help="rate directions in the sensor x-y plane, deg from +x towards +y (default 30)")
+    p.add_argument("--frames", type=int, default=None, help="frames per condition (default 100)")
+    p.add_argument("--seed", type=int, default=None, help="seed of everything (default 0)")
+    p.add_argument("--sensor", metavar="SENSOR.toml", help="sensor parameters (TOML)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, default=None,
+                   help="local worker processes (default: all cores; 1 runs in-process)")
+    g.add_argument("--scheduler", metavar="ADDRESS", help="existing Dask scheduler, tcp://host:port")
+    p.add_argument("--chunk-frames", type=int, default=10, help="frames per task (default 10)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted sweep")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing results file")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("-o", "--output", required=True, metavar="RESULTS",
+                   help="results file (.csv or .parquet); per-task parts go to RESULTS.parts/")
+
+
+def build_grid(args):
+    import tomllib
+
+    from experiments.grid import Grid
+
+    data: dict = {}
+    if args.grid:
+        try:
+            with open(args.grid, "rb") as fh:
+                data = tomllib.load(fh)
+        except FileNotFoundError:
+            raise StarsmearError(f"grid file not found: {args.grid}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise StarsmearError(f"grid file {args.grid} is not valid TOML: {exc}") from None
+        for meta in ("table", "sweep", "paper_exposures_ms"):
+            data.pop(meta, None)
+    if args.rates:
+        data["rates_deg_s"] = _floats("--rates")(args.rates)
+    if args.exposures_ms:
+        data["exposures_ms"] = _floats("--exposures-ms")(args.exposures_ms)
+    if args.rate_axis_deg:
+        data["rate_axis_deg"] = _floats("--rate-axis-deg")(args.rate_axis_deg)
+    if args.methods:
+        data["methods"] = [m.strip() for m in args.methods.split(",") if m.strip()]
+    if args.frames is not None:
+        data["frames"] = args.frames
+    if args.seed is not None:
+        data["seed"] = args.seed
+    if args.sensor:
+        from sim.sensor import Sensor
+
+        Sensor.from_toml(args.sensor)  # validate
+        import tomllib as _t
+
+        with open(args.sensor, "rb") as fh:
+            s = _t.load(fh)
+        data["sensor"] = {**data.get("sensor", {}), **s.get("sensor", s)}
+    for key, opt in (("rates_deg_s", "--rates"), ("exposures_ms", "--exposures-ms"),
+                     ("methods", "--methods")):
+        if key not in data:
+            raise StarsmearError(f"the grid needs {opt} (or a --grid file that sets {key})")
+    return Grid.from_mapping(data, source=args.grid or "sweep")
+
+
+def run(args) -> int:
+    from experiments.sweep import run_sweep
+
+    if args.chunk_frames < 1:
+        raise StarsmearError("--chunk-frames must be at least 1")
+    grid = build_grid(args)
+    out = run_sweep(grid, Path(args.output), workers=args.workers, scheduler=args.scheduler,
+                    resume=args.resume, overwrite=args.overwrite, chunk_frames=args.chunk_frames,
+                    progress=None if not args.no_progress else False)
+    print(out)
+    return 0

@@ -1,0 +1,183 @@
+"""Experiment grids: the one schema of the paper-table TOML files and of ``sweep``.
+
+A grid is the Cartesian product of angular rates x exposures x rate
+directions (x extra sensor or tracking settings), each condition simulated
+as one continuous turntable-like rotation of ``frames`` frames, every method
+run on the same frames.  TOML keys (all optional but ``rates_deg_s``,
+``exposures_ms`` and ``methods``):
+
+.. code-block:: toml
+
+    table = 2                    # paper table number (reproduce only)
+    sweep = "rate"               # which axis the paper's table varies
+    methods = ["simple"]
+    rates_deg_s = [1, 2, 3]      # composite rate |omega|
+    exposures_ms = [86]
+    rate_axis_deg = [30]         # rate direction in the sensor x-y plane, from +x to +y
+    frames = 100
+    frame_interval_ms = 100      # 10 Hz
+    seed = 0
+    windows = "predicted"        # or "truth"
+    window_px = 0                # 0: the default policy of extract.tracking
+    max_tracked = 0              # 0: every guide star in the field
+    guide_mag_max = 6.38
+    model_scale_error_ppm = 0    # plate-scale error of the camera model used in scoring
+    [sensor]                     # any Sensor field
+    read_noise_e = 30
+    [tracking]                   # any field of extract.tracking's error model
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import tomllib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sim.errors import StarsmearError
+
+__all__ = ["Grid", "Condition", "load_grid", "condition_seed"]
+
+_LIST_KEYS = ("rates_deg_s", "exposures_ms", "rate_axis_deg", "methods")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Condition:
+    """One cell of a grid."""
+
+    rate_deg_s: float
+    exposure_ms: float
+    rate_axis_deg: float
+
+    @property
+    def key(self) -> str:
+        return f"rate={self.rate_deg_s:g},exp={self.exposure_ms:g},axis={self.rate_axis_deg:g}"
+
+    def omega_rad_s(self) -> np.ndarray:
+        """Body rate vector: |omega| about an axis in the sensor x-y plane."""
+        a = math.radians(self.rate_axis_deg)
+        return math.radians(self.rate_deg_s) * np.array([math.cos(a), math.sin(a), 0.0])
+
+
+@dataclass(frozen=True, kw_only=True)
+class Grid:
+    """A grid of conditions and what to run on them (see the module docstring)."""
+
+    rates_deg_s: tuple[float, ...]
+    exposures_ms: tuple[float, ...]
+    methods: tuple[str, ...]
+    rate_axis_deg: tuple[float, ...] = (30.0,)
+    frames: int = 100
+    frame_interval_ms: float = 100.0
+    seed: int = 0
+    windows: str = "predicted"
+    window_px: int = 0
+    max_tracked: int = 0
+    guide_mag_max: float = 6.38
+    sensor: dict = field(default_factory=dict)
+    tracking: dict = field(default_factory=dict)
+    model_scale_error_ppm: float = 0.0
+    table: int | None = None
+    sweep: str | None = None
+    paper_exposures_ms: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        for name in _LIST_KEYS:
+            v = getattr(self, name)
+            if isinstance(v, str | int | float):
+                v = (v,)
+            v = tuple(v)
+            if not v:
+                raise StarsmearError(f"grid: {name} is empty")
+            if len(set(v)) != len(v):
+                raise StarsmearError(f"grid: {name} has repeated values {list(v)}")
+            object.__setattr__(self, name, v)
+        for name in ("rates_deg_s", "exposures_ms", "rate_axis_deg"):
+            for x in getattr(self, name):
+                if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
+                    raise StarsmearError(f"grid: {name} values must be finite numbers, got {x!r}")
+        if any(r < 0 for r in self.rates_deg_s):
+            raise StarsmearError("grid: rates must not be negative")
+        if any(e <= 0 for e in self.exposures_ms):
+            raise StarsmearError("grid: exposures must be positive")
+        if max(self.exposures_ms) > self.frame_interval_ms:
+            raise StarsmearError(
+                f"grid: exposure {max(self.exposures_ms):g} ms is longer than the frame "
+                f"interval {self.frame_interval_ms:g} ms")
+        if not isinstance(self.frames, int) or self.frames < 1:
+            raise StarsmearError(f"grid: frames must be a positive whole number, got {self.frames!r}")
+        if self.windows not in ("predicted", "truth"):
+            raise StarsmearError(f"grid: windows must be 'predicted' or 'truth', got {self.windows!r}")
+        object.__setattr__(self, "paper_exposures_ms", tuple(self.paper_exposures_ms))
+        if self.paper_exposures_ms and len(self.paper_exposures_ms) != len(self.exposures_ms):
+            raise StarsmearError("grid: paper_exposures_ms must match exposures_ms")
+        if self.window_px < 0 or self.max_tracked < 0:
+            raise StarsmearError("grid: window_px and max_tracked must not be negative")
+        from extract.registry import METHODS
+
+        unknown = [m for m in self.methods if m not in METHODS]
+        if unknown:
+            raise StarsmearError(f"grid: unknown method(s) {unknown}; known: {sorted(METHODS)}")
+        if self.sensor:
+            from sim.sensor import Sensor
+
+            Sensor.from_mapping(self.sensor)  # validate now, with a clear message
+
+    def conditions(self) -> list[Condition]:
+        return [Condition(rate_deg_s=float(r), exposure_ms=float(e), rate_axis_deg=float(a))
+                for r, e, a in itertools.product(self.rates_deg_s, self.exposures_ms,
+                                                 self.rate_axis_deg)]
+
+    def make_sensor(self):
+        from sim.sensor import Sensor
+
+        return Sensor.from_mapping(self.sensor)
+
+    def fingerprint(self) -> str:
+        """A digest of everything that changes the results (for resume checks)."""
+        d = asdict(self)
+        for meta in ("table", "sweep", "paper_exposures_ms"):
+            d.pop(meta, None)
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+    @classmethod
+    def from_mapping(cls, data: dict, *, source: str = "grid") -> Grid:
+        known = {f for f in cls.__dataclass_fields__}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise StarsmearError(f"{source}: unknown key(s) {unknown}")
+        missing = [k for k in ("rates_deg_s", "exposures_ms", "methods") if k not in data]
+        if missing:
+            raise StarsmearError(f"{source}: missing key(s) {missing}")
+        try:
+            return cls(**data)
+        except StarsmearError as exc:
+            raise StarsmearError(f"{source}: {exc}".replace(f"{source}: grid: ", f"{source}: ")) from None
+        except TypeError as exc:
+            raise StarsmearError(f"{source}: {exc}") from None
+
+
+def load_grid(path: str | Path, **overrides) -> Grid:
+    """Read a grid TOML file; ``overrides`` (not None) replace its keys."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise StarsmearError(f"grid file not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise StarsmearError(f"grid file {path} is not valid TOML: {exc}") from None
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    return Grid.from_mapping(data, source=str(path))
+
+
+def condition_seed(seed: int, *parts) -> np.random.SeedSequence:
+    """A seed sequence derived from the grid seed and a task key (order-free, worker-free)."""
+    digest = hashlib.sha256(json.dumps([str(p) for p in parts]).encode()).digest()
+    words = [int.from_bytes(digest[i:i + 4], "little") for i in range(0, 16, 4)]
+    return np.random.SeedSequence([int(seed), *words])

@@ -1,0 +1,85 @@
+"""Results files of sweeps: CSV or Parquet, one row per (condition, method)."""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import tempfile
+from pathlib import Path
+
+from sim.errors import StarsmearError
+
+__all__ = ["write_rows", "read_rows", "format_value"]
+
+
+def format_value(v) -> str:
+    """Stable text for a value: integers plain, floats with 6 significant decimals."""
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return str(int(v))
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return "" if math.isnan(v) else ("inf" if v > 0 else "-inf")
+        return f"{v:.6g}" if abs(v) >= 1e5 or (v != 0 and abs(v) < 1e-3) else f"{v:.6f}".rstrip("0").rstrip(".") or "0"
+    return str(v)
+
+
+def write_rows(rows: list[dict], columns: list[str], path: Path) -> None:
+    """Write rows atomically as CSV or (by suffix) Parquet."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        if path.suffix.lower() == ".parquet":
+            try:
+                import pyarrow as pa
+                import pyarrow.parquet as pq
+            except ImportError:
+                raise StarsmearError("Parquet output needs pyarrow (pip install pyarrow)") from None
+            table = pa.table({c: [r.get(c) for r in rows] for c in columns})
+            pq.write_table(table, tmp)
+        else:
+            with open(tmp, "w", newline="") as fh:
+                w = csv.writer(fh, lineterminator="\n")
+                w.writerow(columns)
+                for r in rows:
+                    w.writerow([format_value(r.get(c)) for c in columns])
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def read_rows(path: str | os.PathLike) -> list[dict]:
+    """Rows of a results file (CSV or Parquet); numbers as floats where they parse."""
+    path = Path(path)
+    if not path.exists():
+        raise StarsmearError(f"results file not found: {path}")
+    if path.suffix.lower() == ".parquet":
+        try:
+            import pyarrow.parquet as pq
+        except ImportError:
+            raise StarsmearError("reading Parquet needs pyarrow") from None
+        try:
+            return pq.read_table(path).to_pylist()
+        except Exception as exc:
+            raise StarsmearError(f"cannot read {path}: {exc}") from None
+    try:
+        with open(path, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise StarsmearError(f"cannot read {path}: {exc}") from None
+    out = []
+    for r in rows:
+        d = {}
+        for k, v in r.items():
+            try:
+                d[k] = float(v) if v not in ("", None) else float("nan")
+            except ValueError:
+                d[k] = v
+        out.append(d)
+    return out

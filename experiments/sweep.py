@@ -1,0 +1,182 @@
+"""Run a grid: tasks of (condition, frame chunk), locally or on Dask, resumable.
+
+Layout of a results path ``R`` (``.csv`` or ``.parquet``):
+
+* ``R`` - one row per (condition, method), written atomically at the end;
+* ``R.parts/manifest.json`` - the grid, its fingerprint and the task list;
+* ``R.parts/<task>.json`` - the per-frame records of one finished task,
+  written (atomically) as soon as the task finishes.
+
+Every frame's randomness is derived from the grid seed, the condition and the
+frame index (:func:`experiments.grid.condition_seed`), so a result does not
+depend on the number of workers, the chunking or the order of completion.
+``resume=True`` reuses the finished parts and computes only the missing
+tasks; the final file then equals that of an uninterrupted run (all columns
+but the wall-time measurement ``time_100_frames_s``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from experiments.grid import Grid
+from experiments.progress import Progress
+from sim.errors import StarsmearError
+
+__all__ = ["run_sweep", "parts_dir", "tasks_of"]
+
+log = logging.getLogger(__name__)
+
+MANIFEST_VERSION = 1
+
+
+def parts_dir(results: Path) -> Path:
+    return results.with_name(results.name + ".parts")
+
+
+def tasks_of(grid: Grid, chunk_frames: int) -> list[tuple[int, int, int]]:
+    """(condition index, first frame, stop frame) of every task."""
+    out = []
+    for ci in range(len(grid.conditions())):
+        for start in range(0, grid.frames, chunk_frames):
+            out.append((ci, start, min(start + chunk_frames, grid.frames)))
+    return out
+
+
+def _task_name(task) -> str:
+    ci, a, b = task
+    return f"c{ci:04d}_f{a:06d}-{b:06d}"
+
+
+def _write_json_atomic(path: Path, obj) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(obj, fh, sort_keys=True)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _prepare(grid: Grid, results: Path, *, resume: bool, overwrite: bool,
+             chunk_frames: int) -> tuple[Path, list]:
+    pdir = parts_dir(results)
+    manifest = {"version": MANIFEST_VERSION, "fingerprint": grid.fingerprint(),
+                "grid": asdict(grid), "chunk_frames": chunk_frames}
+    mpath = pdir / "manifest.json"
+    if resume:
+        if not mpath.exists():
+            if results.exists():
+                raise StarsmearError(f"{results} has no {pdir.name}/manifest.json to resume from")
+            raise StarsmearError(f"nothing to resume: {pdir} does not exist")
+        try:
+            old = json.loads(mpath.read_text())
+        except (OSError, ValueError):
+            raise StarsmearError(f"{mpath} is unreadable; cannot resume") from None
+        if old.get("fingerprint") != manifest["fingerprint"]:
+            raise StarsmearError(f"{results} was written by a different grid; refusing to resume "
+                                 "(nothing was changed)")
+        chunk_frames = int(old.get("chunk_frames", chunk_frames))
+    else:
+        if (results.exists() or pdir.exists()) and not overwrite:
+            raise StarsmearError(f"{results} already exists; use --resume to continue it or "
+                                 "--overwrite to start again")
+        if pdir.exists():
+            shutil.rmtree(pdir)
+        results.unlink(missing_ok=True)
+        pdir.mkdir(parents=True)
+        manifest["chunk_frames"] = chunk_frames
+        _write_json_atomic(mpath, manifest)
+    tasks = tasks_of(grid, chunk_frames)
+    return pdir, tasks
+
+
+def _client(workers: int | None, scheduler: str | None):
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:  # pragma: no cover - a dependency
+        raise StarsmearError("dask[distributed] is not installed") from None
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="5s"), None
+        except (OSError, TimeoutError) as exc:
+            raise StarsmearError(f"cannot reach the Dask scheduler at {scheduler}: "
+                                 f"{str(exc).splitlines()[0]}") from None
+        except ValueError as exc:
+            raise StarsmearError(f"bad scheduler address {scheduler!r}: {exc}") from None
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                           dashboard_address=None)
+    return Client(cluster), cluster
+
+
+def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = None,
+              scheduler: str | None = None, resume: bool = False, overwrite: bool = False,
+              chunk_frames: int = 10, progress: bool | None = None, label: str = "sweep") -> Path:
+    """Run every task of ``grid`` and write the results file.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Local worker processes (default: the machine's cores).  ``1`` runs in
+        this process without a cluster.
+    scheduler : str, optional
+        Address of an existing Dask scheduler (``tcp://host:port``).
+    resume : bool
+        Continue an interrupted run of the same grid.
+    chunk_frames : int
+        Frames per task.
+    """
+    from experiments.runner import run_chunk, write_results
+
+    results = Path(results)
+    if results.suffix.lower() not in (".csv", ".parquet"):
+        raise StarsmearError(f"results file must end in .csv or .parquet, got {results.name}")
+    if not results.parent.exists():
+        raise StarsmearError(f"output folder does not exist: {results.parent}")
+    if workers is not None and workers < 1:
+        raise StarsmearError("--workers must be at least 1")
+    pdir, tasks = _prepare(grid, results, resume=resume, overwrite=overwrite,
+                           chunk_frames=chunk_frames)
+    missing = [t for t in tasks if not (pdir / f"{_task_name(t)}.json").exists()]
+    log.info("%d tasks, %d to run", len(tasks), len(missing))
+    gmap = asdict(grid)
+    bar = Progress(len(tasks), label, done=len(tasks) - len(missing),
+                   force=bool(progress))
+    if progress is False:
+        bar.enabled = False
+    t0 = time.monotonic()
+    with bar:
+        if missing and (scheduler is None and (workers or os.cpu_count() or 1) == 1):
+            for t in missing:
+                records = run_chunk(gmap, *t)
+                _write_json_atomic(pdir / f"{_task_name(t)}.json", records)
+                bar.advance()
+        elif missing:
+            from dask.distributed import as_completed
+
+            client, cluster = _client(workers, scheduler)
+            try:
+                futures = {client.submit(run_chunk, gmap, *t, key=f"{grid.fingerprint()}-{_task_name(t)}",
+                                         retries=2, pure=False): t for t in missing}
+                for fut in as_completed(futures):
+                    t = futures[fut]
+                    _write_json_atomic(pdir / f"{_task_name(t)}.json", fut.result())
+                    bar.advance()
+            finally:
+                client.close()
+                if cluster is not None:
+                    cluster.close()
+    log.info("tasks finished in %.1f s", time.monotonic() - t0)
+    records = []
+    for t in tasks:
+        records.extend(json.loads((pdir / f"{_task_name(t)}.json").read_text()))
+    write_results(grid, records, results)
+    return results

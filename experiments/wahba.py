@@ -1,0 +1,46 @@
+"""Attitude from star vectors: Wahba's problem solved by SVD (Markley 1988)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = ["solve_wahba", "attitude_error_arcsec"]
+
+RAD_TO_ARCSEC = 180.0 / np.pi * 3600.0
+
+
+def solve_wahba(body: np.ndarray, ref: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """The rotation C (ref -> body) minimising sum w_i |body_i - C ref_i|^2.
+
+    Parameters
+    ----------
+    body : (n, 3) array
+        Measured unit vectors in the sensor frame.
+    ref : (n, 3) array
+        Catalog unit vectors (ICRS).
+    weights : (n,) array, optional
+
+    Returns
+    -------
+    (3, 3) rotation matrix; needs n >= 2 non-parallel vectors.
+    """
+    body = np.asarray(body, dtype=float)
+    ref = np.asarray(ref, dtype=float)
+    if len(body) < 2:
+        raise ValueError("Wahba's problem needs at least two vectors")
+    w = np.ones(len(body)) if weights is None else np.asarray(weights, dtype=float)
+    B = (w[:, None] * body).T @ ref
+    U, _, Vt = np.linalg.svd(B)
+    d = np.linalg.det(U) * np.linalg.det(Vt)
+    return U @ np.diag([1.0, 1.0, d]) @ Vt
+
+
+def attitude_error_arcsec(C_est: np.ndarray, C_true: np.ndarray) -> tuple[float, float]:
+    """(cross-boresight, roll) error of an attitude estimate, arcseconds.
+
+    The error rotation C_est C_true^T is expressed in the sensor frame; its
+    x, y components tilt the boresight, its z component is the roll error.
+    """
+    r = Rotation.from_matrix(C_est @ C_true.T).as_rotvec()
+    return float(np.hypot(r[0], r[1]) * RAD_TO_ARCSEC), float(abs(r[2]) * RAD_TO_ARCSEC)
