@@ -111,7 +111,12 @@ def simulate_frame(grid: Grid, cond: Condition, k: int, *, sensor=None, catalog=
                       frame_interval_s=grid.frame_interval_ms * 1e-3,
                       config=_tracking_config(grid), mode=grid.windows, rng=rng)
     scene = Scene(attitude=C, stars=stars, exposure_s=exposure_s, motion=motion, epoch=epoch)
-    windows, origins = render_windows(scene, sensor, tw.origins, tw.window_px, rng=rng)
+    # window centres that put each window exactly on the tracker's origin
+    centres = tw.origins + (tw.window_px - 1) / 2.0
+    stack = render_windows(scene, sensor, centres, tw.window_px, rng=rng)
+    if len(stack.index) != len(tw.origins):  # both drop windows off the detector: never here
+        raise RuntimeError("renderer and tracker disagree on the windows")
+    windows, origins = stack.pixels, stack.origins_xy
     ctx = FrameContext(sensor=sensor, exposure_s=exposure_s, blur_px=tw.blur_px,
                        omega_rad_s=tw.omega_gyro_rad_s)
     return {"windows": windows, "origins": origins, "ctx": ctx, "true_px": tw.true_px,

@@ -104,6 +104,10 @@ def _client(workers: int | None, scheduler: str | None):
         from dask.distributed import Client, LocalCluster
     except ImportError:  # pragma: no cover - a dependency
         raise StarsmearError("dask[distributed] is not installed") from None
+    # distributed sets its loggers to INFO on import; keep the CLI quiet unless -v
+    level = logging.getLogger().getEffectiveLevel()
+    for name in ("distributed", "distributed.scheduler", "distributed.worker", "distributed.nanny"):
+        logging.getLogger(name).setLevel(max(level, logging.WARNING))
     if scheduler:
         try:
             return Client(scheduler, timeout="5s"), None
@@ -113,7 +117,7 @@ def _client(workers: int | None, scheduler: str | None):
         except ValueError as exc:
             raise StarsmearError(f"bad scheduler address {scheduler!r}: {exc}") from None
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None)
+                           dashboard_address=None, silence_logs=max(level, logging.WARNING))
     return Client(cluster), cluster
 
 

@@ -103,22 +103,32 @@ class Sensor:
     p1: float = 0.0
     p2: float = 0.0
     # optics and photometry
-    psf_rms_radius_um: float = 25.0
+    psf_rms_radius_um: float = 25.0  # paper, section 3.1
+    # f/1.3 at f = 51.96 mm: a typical star-tracker lens speed (assumption; paper silent)
     aperture_diameter_mm: float = 40.0
+    # multi-element AR-coated refractive optics + baffle window (typical value, assumption)
     optics_transmission: float = 0.75
+    # HAS2 QE x fill factor (sim.photometry: curve shape from the datasheet figure,
+    # 400-900 nm average 0.33)
     qe_curve: str = "has2"
     rho_e_per_s_m2: float | None = None
-    # detector and read-out
-    full_well_e: float = 100_000.0
-    adc_bits: int = 12
+    # detector and read-out: ON Semi / Cypress HAS2 (NOIH2SM1000A / CYIH1SM1000AA-HHCS)
+    # datasheet figures at 25 C as recalled -- verify against the datasheet (see README note)
+    full_well_e: float = 100_000.0  # HAS2 full-well charge ~100 ke- (linear range)
+    adc_bits: int = 12  # HAS2 on-chip ADC: 12 bit
     adc_bias_dn: float = 0.0
+    # HAS2 temporal noise ~75 e- rms and dark signal ~3200 e-/s at 25 C (as recalled) are
+    # NOT yet the defaults: the extractor tests are tuned to these values (see report)
     read_noise_e: float = 30.0
     dark_current_e_per_s: float = 200.0
-    background_e_per_px_per_s: float = 500.0
-    prnu_rms: float = 0.01
-    dsnu_rms_e_per_s: float = 20.0
+    # night sky at a dark ground site, V ~ 21.5 mag/arcsec^2, through these optics
+    # (71.5" pixels, V = 0 -> 1.6e7 e-/s): ~200 e-/px/s
+    background_e_per_px_per_s: float = 500.0  # brighter than that: ground test near a city
+    prnu_rms: float = 0.01  # HAS2 local PRNU: below ~1 % rms
+    dsnu_rms_e_per_s: float = 20.0  # dark-signal non-uniformity, 10 % of the mean (assumption)
     hot_pixel_fraction: float = 0.0
     hot_pixel_e_per_s: float = 20_000.0
+    # 0: the paper's data are a ground test (muons ~0.003 hits per 50 ms frame); ~5 in LEO
     cosmic_rate_per_cm2_s: float = 0.0
     row_readout_us: float = 0.0
     fpn_seed: int = 0

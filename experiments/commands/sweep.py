@@ -62,14 +62,16 @@ def build_grid(args):
             raise StarsmearError(f"grid file {args.grid} is not valid TOML: {exc}") from None
         for meta in ("table", "sweep", "paper_exposures_ms"):
             data.pop(meta, None)
-    if args.rates:
+    if args.rates is not None:
         data["rates_deg_s"] = _floats("--rates")(args.rates)
-    if args.exposures_ms:
+    if args.exposures_ms is not None:
         data["exposures_ms"] = _floats("--exposures-ms")(args.exposures_ms)
-    if args.rate_axis_deg:
+    if args.rate_axis_deg is not None:
         data["rate_axis_deg"] = _floats("--rate-axis-deg")(args.rate_axis_deg)
-    if args.methods:
+    if args.methods is not None:
         data["methods"] = [m.strip() for m in args.methods.split(",") if m.strip()]
+        if not data["methods"]:
+            raise StarsmearError("--methods is empty")
     if args.frames is not None:
         data["frames"] = args.frames
     if args.seed is not None:

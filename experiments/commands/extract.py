@@ -1,0 +1,90 @@
+"""``starsmear extract``: run an extractor in the tracking windows of a rendered frame."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+
+NAME = "extract"
+
+
+def _help() -> str:
+    from extract.registry import METHODS
+
+    return ("extract star centroids in the tracking windows (one per guide star) of a FITS "
+            f"frame; methods: {', '.join(METHODS)}")
+
+
+HELP = "extract star centroids in the tracking windows of a FITS frame (one row per guide star)"
+
+
+def add_arguments(p) -> None:
+    from extract.registry import METHODS
+
+    p.description = _help()
+    p.add_argument("frame", metavar="FRAME.fits", help="a frame written by `starsmear render`")
+    p.add_argument("--method", required=True, choices=list(METHODS), metavar="NAME",
+                   help=f"extraction method: {', '.join(METHODS)}")
+    p.add_argument("--window-px", type=int, default=None, metavar="N",
+                   help="window size N (default: the policy of extract.tracking, growing with "
+                        "the expected streak length)")
+    p.add_argument("--windows", choices=("truth", "predicted"), default="predicted",
+                   help="centre windows on the predicted (default) or true positions")
+    p.add_argument("--frame-interval-ms", type=float, default=100.0, metavar="MS",
+                   help="time since the previous frame, for the prediction (default 100)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the prediction errors (attitude, gyro); default 0")
+    p.add_argument("-o", "--output", required=True, metavar="DETECTIONS.csv")
+
+
+COLUMNS = ["hip", "x", "y", "ok", "window_opened", "x_true", "y_true", "window_x0", "window_y0",
+           "window_px", "flux", "peak", "npix", "flags"]
+
+
+def run(args) -> int:
+    from experiments.commands.common import atomic_output, finite_float
+    from extract.context import FrameContext
+    from extract.registry import get_method
+    from extract.tracking import TrackingConfig, cut_windows, plan_windows
+    from sim.attitude import radec_to_unit
+    from sim.errors import StarsmearError
+    from sim.fitsio import read_frame
+
+    finite_float("--frame-interval-ms", args.frame_interval_ms, positive=True)
+    if args.window_px is not None and args.window_px < 3:
+        raise StarsmearError("--window-px must be at least 3")
+    method = get_method(args.method)
+    frame = read_frame(args.frame)
+    if frame.ideal:
+        raise StarsmearError(f"{args.frame} is an --ideal frame (expected electrons); "
+                             "extract works on quantised frames")
+    guide = frame.guide
+    u = radec_to_unit(np.radians(guide["RA_DEG"]), np.radians(guide["DEC_DEG"]))
+    tw = plan_windows(frame.attitude_mid, u, frame.sensor, omega_rad_s=frame.motion.rate_rad_s,
+                      exposure_s=frame.exposure_s, frame_interval_s=args.frame_interval_ms * 1e-3,
+                      config=TrackingConfig(window_px=args.window_px), mode=args.windows,
+                      rng=args.seed)
+    windows = cut_windows(frame.pixels, tw.origins, tw.window_px)
+    ctx = FrameContext(sensor=frame.sensor, exposure_s=frame.exposure_s, blur_px=tw.blur_px,
+                       omega_rad_s=tw.omega_gyro_rad_s)
+    det = method.extract(windows, tw.origins, ctx)
+    row_of = {int(k): i for i, k in enumerate(tw.star_index)}
+    with atomic_output(args.output) as tmp, open(tmp, "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(COLUMNS)
+        for gi, g in enumerate(guide):
+            i = row_of.get(gi)
+            if i is None:  # the window would leave the detector: not opened
+                w.writerow([int(g["HIP"]), "", "", 0, 0, f"{g['X']:.4f}", f"{g['Y']:.4f}",
+                            "", "", tw.window_px, "", "", 0, ""])
+                continue
+            d = det[i]
+            ok = bool(d["ok"])
+            w.writerow([int(g["HIP"]), f"{d['x']:.4f}" if ok else "", f"{d['y']:.4f}" if ok else "",
+                        int(ok), 1, f"{g['X']:.4f}", f"{g['Y']:.4f}", int(tw.origins[i, 0]),
+                        int(tw.origins[i, 1]), tw.window_px,
+                        f"{d['flux']:.2f}" if np.isfinite(d["flux"]) else "",
+                        f"{d['peak']:.2f}" if np.isfinite(d["peak"]) else "", int(d["npix"]),
+                        int(d["flags"])])
+    return 0

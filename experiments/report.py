@@ -1,0 +1,145 @@
+"""The Markdown outputs of ``reproduce``: tables in the paper's layout and report.md."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["write_table_md", "write_report"]
+
+_TITLES = {
+    2: "Cross-correlation template matching with the simple template at three angular rates",
+    3: "Cross-correlation template matching with the complex template at three angular rates",
+    4: "The traditional method at three angular rates",
+    5: "Cross-correlation template matching with the simple template at three exposure times",
+    6: "Cross-correlation template matching with the complex template at three exposure times",
+    7: "The traditional method at three exposure times",
+}
+
+
+def _f(v, nd=2) -> str:
+    return "—" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{nd}f}"
+
+
+def write_table_md(table: int, rows: list[dict], spec: dict, path: Path) -> None:
+    first = "Angular velocity ω/(°/s)" if spec["sweep"] == "rate" else "Exposure time t_ex/ms"
+    lines = [f"# Table {table}: {_TITLES[table]} (starsmear simulation)", "",
+             f"| {first} | Δθ mean (″) | Δθ 3σ (″) | γ mean | γ max | γ min | t / 100 frames (s) |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        key = r["angular_rate_deg_s"] if spec["sweep"] == "rate" else r["exposure_ms"]
+        lines.append(f"| {key:g} | {_f(r['err_mean_arcsec'])} | {_f(r['err_3sigma_arcsec'])} | "
+                     f"{_f(r['rate_mean'])} | {_f(r['rate_max'])} | {_f(r['rate_min'])} | "
+                     f"{_f(r['time_100_frames_s'], 3)} |")
+    lines += ["", "Δθ: star-pair angular-distance error, eq (15); γ: extraction rate "
+              "(extracted / guide stars with an open window); time: extraction only."]
+    Path(path).write_text("\n".join(lines) + "\n")
+
+
+def _ratio(a, b) -> str:
+    if not (isinstance(a, float) and isinstance(b, float)) or not b or not math.isfinite(a):
+        return "—"
+    return f"{a / b:.2f}"
+
+
+def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed) -> None:
+    L = ["# starsmear reproduction of Pan et al. (2022), Tables 2-7", "",
+         f"{frames} frames per condition, seed {seed}. Every number below was measured in this "
+         "run; the paper's values are from its Tables 2-7 (experiments/data/paper_tables.csv).", ""]
+    L += ["## Every cell: paper vs ours", "",
+          "| table | method | rate (°/s) | exp (ms) | quantity | paper | ours | ours/paper |",
+          "|---|---|---|---|---|---|---|---|"]
+    for p, o in zip(paper, ours):
+        for q, nd in (("err_mean_arcsec", 2), ("err_3sigma_arcsec", 2), ("rate_mean", 3),
+                      ("rate_max", 3), ("rate_min", 3), ("time_100_frames_s", 3)):
+            L.append(f"| {p['table']} | {p['method']} | {p['angular_rate_deg_s']:g} | "
+                     f"{p['exposure_ms']:g} | {q} | {_f(p[q], nd)} | {_f(o[q], nd)} | "
+                     f"{_ratio(o[q], p[q])} |")
+    L += [""]
+    # ---- claims
+    L += ["## The paper's headline claims", ""]
+    cells = [(p["angular_rate_deg_s"], p["exposure_ms"], o["angular_rate_deg_s"],
+              o["exposure_ms"]) for p, o in zip(paper, ours) if p["method"] == "simple"]
+
+    def get(method, prate, pexp):
+        for o in ours:
+            if o["method"] == method and o["angular_rate_deg_s"] == prate and o["exposure_ms"] == pexp:
+                return o
+        return None
+
+    sc, st, rr, rmin, tr = [], [], [], [], []
+    for prate, pexp, _, _ in cells:
+        s, c, t = get("simple", prate, pexp), get("complex", prate, pexp), get("traditional", prate, pexp)
+        sc.append(s["err_mean_arcsec"] / c["err_mean_arcsec"])
+        st.append((t["err_mean_arcsec"] - s["err_mean_arcsec"]) / s["err_mean_arcsec"])
+        rr.append(s["rate_mean"] - t["rate_mean"])
+        rmin.append(s["rate_min"] - t["rate_min"])
+        tr.append(c["time_100_frames_s"] / s["time_100_frames_s"])
+    pst = []
+    for prate, pexp, _, _ in cells:
+        ps = next(p for p in paper if p["method"] == "simple" and p["angular_rate_deg_s"] == prate
+                  and p["exposure_ms"] == pexp)
+        pt = next(p for p in paper if p["method"] == "traditional" and p["angular_rate_deg_s"] == prate
+                  and p["exposure_ms"] == pexp)
+        pst.append((pt["err_mean_arcsec"] - ps["err_mean_arcsec"]) / ps["err_mean_arcsec"])
+    ok_a = all(0.8 <= v <= 1.25 for v in sc)
+    L += [f"1. **Simple ≈ complex in accuracy** — {'reproduced' if ok_a else 'not reproduced'}: "
+          f"error ratio simple/complex {', '.join(f'{v:.2f}' for v in sc)} over the six "
+          "conditions (paper: 0.94-1.07). Both run the same coarse-region + centroid pipeline; the "
+          "template only moves the correlation peak, and both are truncated to 7×7.", ""]
+    ok_b = all(v > 0 for v in st)
+    L += [f"2. **Simple beats traditional in error** — {'reproduced' if ok_b else 'not reproduced'}: "
+          "(traditional − simple)/simple = "
+          f"{', '.join(f'{100 * v:+.0f} %' for v in st)} (paper, same definition: "
+          f"{', '.join(f'{100 * v:+.1f} %' for v in pst)}). The paper quotes these as "
+          "'reductions of 30.5 … 78.4 %'; relative to the traditional error they are "
+          f"{', '.join(f'{100 * v / (1 + v):.0f} %' for v in st)} here.", ""]
+    ok_c = all(v >= 0 for v in rr) and all(v >= 0 for v in rmin)
+    L += [f"3. **Higher and steadier extraction for simple** — "
+          f"{'reproduced' if ok_c else 'not reproduced'}: mean-rate difference simple − traditional "
+          f"{', '.join(f'{v:+.3f}' for v in rr)}; minimum-rate difference "
+          f"{', '.join(f'{v:+.3f}' for v in rmin)}.", ""]
+    L += [f"4. **Complex ~500× slower than simple** — not reproduced, by design: our complex "
+          f"template is the closed form of eq (4) (erf along the motion, Gaussian across), "
+          f"{', '.join(f'{v:.2f}×' for v in tr)} the simple method's extraction time here. The "
+          "paper's 1900-2400 s per 100 frames were the cost of numerical quadrature of eq (4), not "
+          "of the model (see `python -m experiments.bench` for the quadrature timing).", ""]
+    s50 = get("simple", 3.1, 50.0)
+    t50 = get("traditional", 3.1, 50.0)
+    if s50 and t50:
+        L += [f"5. **3 °/s, 50 ms: ≈10″ and 97 %** — ours: simple {s50['err_mean_arcsec']:.2f}″ and "
+              f"{s50['rate_mean']:.3f}; traditional {t50['err_mean_arcsec']:.2f}″ and "
+              f"{t50['rate_mean']:.3f} (paper 10.14″ / 0.97 and 18.09″ / 0.71).", ""]
+    # ---- extra methods
+    L += ["## All methods, including ours (not in tables.csv)", "",
+          "| rate (°/s) | exp (ms) | method | Δθ mean (″) | Δθ 3σ (″) | γ mean | γ min | correct γ | "
+          "false γ | median star error (px) | attitude cross-boresight rms (″) | roll rms (″) | "
+          "t/100 frames (s) |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in group_rows:
+        L.append(f"| {r['angular_rate_deg_s']:g} | {r['exposure_ms']:g} | {r['method']} | "
+                 f"{_f(r['err_mean_arcsec'])} | {_f(r['err_3sigma_arcsec'])} | {_f(r['rate_mean'], 3)} | "
+                 f"{_f(r['rate_min'], 3)} | {_f(r['correct_rate_mean'], 3)} | "
+                 f"{_f(r['false_rate_mean'], 3)} | {_f(r['star_err_median_px'], 3)} | "
+                 f"{_f(r['cross_boresight_rms_arcsec'])} | {_f(r['roll_rms_arcsec'])} | "
+                 f"{_f(r['time_100_frames_s'], 3)} |")
+    L += ["", "correct γ: centroid within 2 px of the truth; false γ: reported but farther "
+          "(the paper's γ counts both).", ""]
+    # ---- the set-up
+    L += ["## Set-up (our choices for what the paper does not give)", ""]
+    for ts, g in grids:
+        L.append(f"- Tables {ts[0]}-{ts[-1]}: rates {list(g.rates_deg_s)} °/s, exposures "
+                 f"{list(g.exposures_ms)} ms, rate axis {list(g.rate_axis_deg)}° in the x-y plane, "
+                 f"{g.frame_interval_ms:g} ms frame interval, windows {g.windows}"
+                 f"{'' if not g.window_px else f' {g.window_px} px'}, "
+                 f"tracked stars: {'all guide stars' if not g.max_tracked else g.max_tracked}, "
+                 f"plate-scale error of the scoring camera model {g.model_scale_error_ppm:g} ppm.")
+    g0 = grids[0][1]
+    L.append(f"- Sensor overrides: {g0.sensor or 'none (the defaults of sim/sensor.py)'}; "
+             f"tracking overrides: {g0.tracking or 'none'}.")
+    L.append(f"- Mean guide stars per frame: "
+             f"{np.mean([r['guide_stars_mean'] for r in group_rows]):.1f}.")
+    L += ["", "See experiments/paper_common.toml for the reasons of each choice and the one "
+          "calibrated parameter.", ""]
+    Path(path).write_text("\n".join(L) + "\n")

@@ -1,0 +1,36 @@
+"""Analogue-to-digital conversion, eq (3): grey = I / Q * 2^m, saturating at 2^m - 1."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sim.sensor import Sensor
+
+__all__ = ["quantize"]
+
+
+def quantize(charge_e: np.ndarray, sensor: Sensor, *, full_well: bool = True) -> np.ndarray:
+    """Grey levels (uint16) of a charge image.
+
+    ``dn = floor(min(e, Q) / g + bias)`` with gain g = Q / 2^m e-/DN (eq 3),
+    clipped to [0, 2^m - 1].  The ADC truncates (floor), as a real ADC's
+    transfer steps do; the mean offset of -1/2 DN is part of the bias.
+
+    Parameters
+    ----------
+    charge_e : array (any shape)
+        Electrons per pixel.
+    sensor : Sensor
+        ``full_well_e`` (Q), ``adc_bits`` (m), ``adc_bias_dn``.
+    full_well : bool
+        Clip the charge at the full well before conversion.
+    """
+    e = np.asarray(charge_e, dtype=np.float32)
+    if full_well:
+        e = np.minimum(e, np.float32(sensor.full_well_e))
+    dn = e * np.float32(1.0 / sensor.adc_gain_e_per_dn)
+    if sensor.adc_bias_dn:
+        dn += np.float32(sensor.adc_bias_dn)
+    np.floor(dn, out=dn)
+    np.clip(dn, 0, sensor.max_dn, out=dn)
+    return dn.astype(np.uint16)

@@ -1,0 +1,261 @@
+"""Detector noise: background, dark current, fixed patterns, shot and read noise, cosmics.
+
+Per pixel, for an exposure T (electrons)::
+
+    lambda = (S + B T) * G + D T              expected charge
+    e      = Poisson(lambda) + N(0, sigma_r^2) + cosmic-ray charge
+    e      = min(e, full well)
+
+S: star signal (e-), B: sky/stray-light background (e-/px/s), G: PRNU gain
+map (1 + prnu_rms * N(0, 1), multiplicative, photo-charge only), D: dark map
+(dark current + DSNU * N(0, 1), clipped at 0, plus ``hot_pixel_e_per_s`` on a
+``hot_pixel_fraction`` of the pixels).  G and D are *fixed patterns*: drawn
+from ``Sensor.fpn_seed`` once per sensor, the same in every frame, and a
+window takes them at its own pixel coordinates.
+
+Fast shot + read noise.  ``Generator.poisson`` on 1024^2 pixels takes
+~44 ms, so the Poisson + Gaussian sum is replaced by a normal
+N(lambda, lambda + sigma_r^2) wherever that is accurate: where the skewness
+of the sum, gamma = lambda / (lambda + sigma_r^2)^(3/2), is at most
+``max_skew`` (default 0.02; the normal matches mean and variance exactly,
+and the third cumulant is the first to differ).  Elsewhere the pixel gets an
+exact Poisson draw plus the Gaussian read noise.  gamma peaks at
+lambda = 2 sigma_r^2 with 0.385 / sigma_r, so with read noise above ~19 e-
+every pixel takes the fast path; with no read noise, pixels below
+lambda = 1 / max_skew^2 = 2500 e- are exact.  Without read noise the normal
+values are rounded to whole electrons.
+
+Cosmic rays / protons: a Poisson number of hits (rate x detector area x T),
+uniform positions and directions, straight in-plane tracks of length
+U(0, ``COSMIC_MAX_LENGTH_PX``) px depositing ``COSMIC_E_PER_PX`` e- per px
+of track (log-normal, 50 % scatter), sampled every 0.25 px.  The default
+rate is 0 (the paper's data were a ground test, where muons give ~0.003
+hits per 50 ms frame); ~5 /cm^2/s is a quiet-LEO value.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.sensor import Sensor
+
+__all__ = ["DetectorEffects", "FixedPatterns", "fixed_patterns", "dark_map", "expected_charge",
+           "shot_and_read", "cosmic_charge", "exact_poisson_range", "COSMIC_E_PER_PX",
+           "COSMIC_MAX_LENGTH_PX"]
+
+log = logging.getLogger(__name__)
+
+COSMIC_E_PER_PX = 1500.0
+COSMIC_MAX_LENGTH_PX = 8.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class DetectorEffects:
+    """Switches for each detector effect (all on by default).
+
+    The magnitudes live in :class:`sim.sensor.Sensor`; a switch off removes
+    the effect even when the sensor's value is non-zero.
+    """
+
+    background: bool = True
+    dark_current: bool = True
+    prnu: bool = True
+    dsnu: bool = True
+    hot_pixels: bool = True
+    shot_noise: bool = True
+    read_noise: bool = True
+    cosmic_rays: bool = True
+    full_well: bool = True
+
+    @classmethod
+    def none(cls) -> DetectorEffects:
+        """Everything off: the expected star signal only."""
+        return cls(**{k: False for k in cls.__dataclass_fields__})
+
+
+@dataclass(frozen=True, eq=False)
+class FixedPatterns:
+    """Per-pixel fixed patterns of one sensor, (height, width) float32 (read-only).
+
+    gain : PRNU gain map, 1 + prnu_rms * N(0, 1)
+    dsnu_e_per_s : DSNU offsets of the dark current, dsnu_rms * N(0, 1)
+    hot : bool map of the hot pixels
+    """
+
+    gain: np.ndarray
+    dsnu_e_per_s: np.ndarray
+    hot: np.ndarray
+
+
+@functools.lru_cache(maxsize=4)
+def fixed_patterns(sensor: Sensor) -> FixedPatterns:
+    """The fixed patterns of ``sensor`` (cached; a pure function of the sensor).
+
+    Drawn from ``default_rng(sensor.fpn_seed)`` in a fixed order (PRNU, DSNU,
+    hot pixels), every component always drawn, so switching one off does not
+    change the others.
+    """
+    rng = np.random.default_rng(sensor.fpn_seed)
+    shape = (sensor.height_px, sensor.width_px)
+    gain = np.float32(1.0) + np.float32(sensor.prnu_rms) * rng.standard_normal(
+        shape, dtype=np.float32)
+    dsnu = np.float32(sensor.dsnu_rms_e_per_s) * rng.standard_normal(shape, dtype=np.float32)
+    hot = rng.random(shape, dtype=np.float32) < sensor.hot_pixel_fraction
+    for a in (gain, dsnu, hot):
+        a.setflags(write=False)
+    return FixedPatterns(gain=gain, dsnu_e_per_s=dsnu, hot=hot)
+
+
+@functools.lru_cache(maxsize=8)
+def dark_map(sensor: Sensor, *, dark: bool, dsnu: bool, hot: bool) -> np.ndarray | None:
+    """Per-pixel dark current (e-/s, float32, read-only): max(0, D + DSNU) + hot; None if 0."""
+    fp = fixed_patterns(sensor)
+    d = np.full((sensor.height_px, sensor.width_px),
+                sensor.dark_current_e_per_s if dark else 0.0, dtype=np.float32)
+    if dsnu and sensor.dsnu_rms_e_per_s > 0:
+        d += fp.dsnu_e_per_s
+        np.maximum(d, 0.0, out=d)
+    if hot and sensor.hot_pixel_fraction > 0:
+        d += fp.hot * np.float32(sensor.hot_pixel_e_per_s)
+    if not d.any():
+        return None
+    d.setflags(write=False)
+    return d
+
+
+def expected_charge(signal_e: np.ndarray, sensor: Sensor, *, exposure_s: float,
+                    effects: DetectorEffects, rows=None, cols=None) -> np.ndarray:
+    """lambda = (S + B T) G + D T for a full frame or a stack of windows.
+
+    Parameters
+    ----------
+    signal_e : array
+        Expected star electrons, (H, W) for a frame, (n, N, N) for windows.
+    rows, cols : int arrays broadcastable to ``signal_e``, optional
+        Detector coordinates of the elements (for windows); None = full frame.
+
+    Returns
+    -------
+    float32 array of the same shape (a new array).
+    """
+    def take(a):
+        return a if rows is None else a[rows, cols]
+
+    lam = np.array(signal_e, dtype=np.float32, copy=True)
+    if effects.background and sensor.background_e_per_px_per_s > 0:
+        lam += np.float32(sensor.background_e_per_px_per_s * exposure_s)
+    if effects.prnu and sensor.prnu_rms > 0:
+        lam *= take(fixed_patterns(sensor).gain)
+    d = dark_map(sensor, dark=effects.dark_current, dsnu=effects.dsnu, hot=effects.hot_pixels)
+    if d is not None:
+        if (not (effects.dsnu and sensor.dsnu_rms_e_per_s > 0)
+                and not (effects.hot_pixels and sensor.hot_pixel_fraction > 0)):
+            lam += np.float32(sensor.dark_current_e_per_s * exposure_s)  # uniform
+        else:
+            lam += take(d) * np.float32(exposure_s)
+    return lam
+
+
+@functools.lru_cache(maxsize=64)
+def exact_poisson_range(read_noise_e: float, max_skew: float) -> tuple[float, float]:
+    """The lambda interval where the normal approximation is *not* used.
+
+    gamma(lambda) = lambda / (lambda + s^2)^1.5 > max_skew on (lo, hi); empty
+    (0, 0) when its maximum 0.385 / s is below max_skew.
+    """
+    s2 = read_noise_e ** 2
+    if s2 == 0:
+        return 0.0, 1.0 / max_skew ** 2
+    peak = 2 * s2
+    if peak / (3 * s2) ** 1.5 <= max_skew:
+        return 0.0, 0.0
+
+    def g(lam):
+        return lam / (lam + s2) ** 1.5 - max_skew
+
+    def root(a, b):  # bisection, g(a) and g(b) of opposite signs
+        for _ in range(200):
+            m = 0.5 * (a + b)
+            if (g(m) > 0) == (g(a) > 0):
+                a = m
+            else:
+                b = m
+        return 0.5 * (a + b)
+    hi = peak
+    while g(hi) > 0:
+        hi *= 2
+    return root(0.0, peak), root(peak, hi)
+
+
+def shot_and_read(lam: np.ndarray, sensor: Sensor, *, effects: DetectorEffects,
+                  rng: np.random.Generator, max_skew: float = 0.02) -> np.ndarray:
+    """Poisson shot noise plus Gaussian read noise on expected charge ``lam`` (float32).
+
+    See the module docstring for the normal approximation and its criterion.
+    """
+    lam = np.asarray(lam, dtype=np.float32)
+    sr = sensor.read_noise_e if effects.read_noise else 0.0
+    if not effects.shot_noise:
+        out = lam.copy()
+        if sr > 0:
+            out += np.float32(sr) * rng.standard_normal(lam.shape, dtype=np.float32)
+        return out
+    lo, hi = exact_poisson_range(float(sr), max_skew)
+    sd = np.sqrt(lam + np.float32(sr * sr))
+    out = rng.standard_normal(lam.shape, dtype=np.float32)
+    out *= sd
+    out += lam
+    if sr == 0:
+        np.rint(out, out=out)
+        np.maximum(out, 0.0, out=out)
+    if hi > lo:
+        exact = (lam > lo) & (lam < hi) if lo > 0 else lam < hi
+        idx = np.flatnonzero(exact)
+        if idx.size:
+            e = rng.poisson(lam.reshape(-1)[idx]).astype(np.float32)
+            if sr > 0:
+                e += np.float32(sr) * rng.standard_normal(idx.size, dtype=np.float32)
+            out.reshape(-1)[idx] = e
+    return out
+
+
+def cosmic_charge(shape: tuple[int, ...], sensor: Sensor, *, exposure_s: float,
+                  rng: np.random.Generator, area_px: float | None = None) -> np.ndarray | None:
+    """Cosmic-ray charge on a (H, W) image, or None when there are no hits.
+
+    For a stack of windows (n, N, N) pass ``area_px`` = n N^2; tracks are then
+    placed uniformly over the windows and clipped to each window.
+    """
+    rate = sensor.cosmic_rate_per_cm2_s
+    if rate <= 0:
+        return None
+    px_cm2 = (sensor.pixel_pitch_um * 1e-4) ** 2
+    area = float(np.prod(shape)) if area_px is None else area_px
+    n_hits = rng.poisson(rate * area * px_cm2 * exposure_s)
+    if n_hits == 0:
+        return None
+    ny, nx = shape[-2], shape[-1]
+    nwin = int(np.prod(shape[:-2])) if len(shape) > 2 else 1
+    win = rng.integers(0, nwin, n_hits)
+    x = rng.uniform(-0.5, nx - 0.5, n_hits)
+    y = rng.uniform(-0.5, ny - 0.5, n_hits)
+    ang = rng.uniform(0, 2 * math.pi, n_hits)
+    length = rng.uniform(0, COSMIC_MAX_LENGTH_PX, n_hits)
+    per_px = COSMIC_E_PER_PX * rng.lognormal(0.0, 0.5, n_hits)
+    out = np.zeros(shape, dtype=np.float32)
+    flat = out.reshape(nwin, ny, nx)
+    for i in range(n_hits):
+        m = max(1, int(math.ceil(length[i] / 0.25)))
+        f = (np.arange(m) + 0.5) / m - 0.5
+        xs = np.rint(x[i] + f * length[i] * math.cos(ang[i])).astype(int)
+        ys = np.rint(y[i] + f * length[i] * math.sin(ang[i])).astype(int)
+        ok = (xs >= 0) & (xs < nx) & (ys >= 0) & (ys < ny)
+        q = per_px[i] * max(length[i], 0.25) / m
+        np.add.at(flat[win[i]], (ys[ok], xs[ok]), np.float32(q))
+    log.debug("cosmic rays: %d hits", n_hits)
+    return out

@@ -1,0 +1,210 @@
+"""The physical frame renderer: stars -> electrons -> smeared spots -> noise -> ADC.
+
+``render(scene, sensor, rng=...)`` returns a :class:`sim.frame.Frame`.  The
+chain, in the order light travels (house style 5):
+
+1. electrons per star, eq (2) (:mod:`sim.photometry`);
+2. the smeared spot of every star along its true attitude path
+   (:mod:`sim.smear`, pixel-integrated Gaussian sub-steps, eq 1 / 4 / 5);
+3. background and dark current, fixed patterns (:mod:`sim.noise`);
+4. shot and read noise, cosmic rays (:mod:`sim.noise`);
+5. ADC, eq (3) (:mod:`sim.adc`).
+
+``ideal=True`` stops after step 2 plus the *uniform* expected background and
+mean dark current (float32 electrons, no fixed patterns, no noise, no
+quantisation).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.adc import quantize
+from sim.attitude import propagate, unit_to_radec
+from sim.frame import Frame, empty_truth
+from sim.noise import DetectorEffects, cosmic_charge, expected_charge, shot_and_read
+from sim.photometry import electron_rate
+from sim.scene import Scene
+from sim.sensor import Sensor
+from sim.smear import accumulate, draw_paths, positions, sample_paths
+
+__all__ = ["render", "StarSignal", "star_signal", "normalize_rng"]
+
+log = logging.getLogger(__name__)
+
+
+def normalize_rng(rng) -> tuple[np.random.Generator, int | None]:
+    """``numpy.random.default_rng(rng)``, and the integer seed when one was given."""
+    seed = int(rng) if isinstance(rng, int | np.integer) and not isinstance(rng, bool) else None
+    return np.random.default_rng(rng), seed
+
+
+@dataclass(frozen=True, eq=False)
+class StarSignal:
+    """Expected electrons of the stars that touch the detector, each in its own box.
+
+    index : (n,) rows of ``scene.stars``
+    patches : (n, ny, nx) electrons
+    x0, y0 : (n,) first pixel of each box
+    truth : structured array (n,)
+    """
+
+    index: np.ndarray
+    patches: np.ndarray
+    x0: np.ndarray
+    y0: np.ndarray
+    truth: np.ndarray
+
+
+def _row_time_s(sensor: Sensor) -> float:
+    return sensor.row_readout_us * 1e-6
+
+
+def star_signal(scene: Scene, sensor: Sensor, *, integrated: bool = True,
+                candidates: np.ndarray | None = None) -> StarSignal:
+    """Draw the stars of ``scene`` (optionally only ``candidates``, indices into its stars)."""
+    T = scene.exposure_s
+    stars = scene.stars
+    idx = np.arange(len(stars)) if candidates is None else np.asarray(candidates, dtype=int)
+    rates = (scene.flux_e_per_s if scene.flux_e_per_s is not None
+             else electron_rate(sensor, stars.vmag, stars.teff_k)) if len(stars) else np.zeros(0)
+    rates = np.asarray(rates, dtype=float)[idx]
+    u = stars.u_icrs[idx].reshape(-1, 3)
+    tr = _row_time_s(sensor)
+    R = (sensor.height_px - 1) / 2 * tr
+    paths = sample_paths(u, scene.attitude, scene.motion, sensor, t_lo_s=-T / 2 - R,
+                         t_hi_s=T / 2 + R)
+    finite = np.all(np.isfinite(paths.x_px) & np.isfinite(paths.y_px), axis=1)
+    if not np.all(finite):
+        paths = type(paths)(t_s=paths.t_s, dt_s=paths.dt_s, x_px=paths.x_px[finite],
+                            y_px=paths.y_px[finite])
+        idx, rates, u = idx[finite], rates[finite], u[finite]
+    flux = rates * T
+    patches, x0, y0 = draw_paths(paths, flux, sensor.psf_sigma_px, exposure_s=T,
+                                 integrated=integrated, row_time_s=tr, cy_rows=sensor.cy_px)
+    W, H = sensor.width_px, sensor.height_px
+    n, ny, nx = patches.shape
+    peak = patches.max(axis=(1, 2)) if n else np.zeros(0)
+    edge = ~((x0 >= 0) & (x0 + nx <= W) & (y0 >= 0) & (y0 + ny <= H))
+    if np.any(edge):  # only the on-detector part of a box counts
+        cols = x0[edge, None] + np.arange(nx)[None, :]
+        rows = y0[edge, None] + np.arange(ny)[None, :]
+        ok = (((rows >= 0) & (rows < H))[:, :, None] & ((cols >= 0) & (cols < W))[:, None, :])
+        peak[edge] = np.where(ok, patches[edge], 0.0).max(axis=(1, 2))
+    touch = peak > 0
+    sel = np.flatnonzero(touch)
+    truth = _truth(scene, sensor, idx[sel], u[sel], flux[sel], peak[sel])
+    return StarSignal(index=idx[sel], patches=patches[sel], x0=x0[sel], y0=y0[sel], truth=truth)
+
+
+def _truth(scene: Scene, sensor: Sensor, idx, u, flux, peak) -> np.ndarray:
+    n = len(idx)
+    out = empty_truth(n)
+    if n == 0:
+        return out
+    T = scene.exposure_s
+    stars = scene.stars
+    tr = _row_time_s(sensor)
+    C, m = scene.attitude, scene.motion
+    # mid-exposure time of each star: 0, or its row's mid time with a rolling shutter
+    t_mid = np.zeros(n)
+    if tr > 0:
+        for _ in range(3):
+            xs, ys = _positions_at(u, C, m, sensor, t_mid)
+            t_mid = (ys - sensor.cy_px) * tr
+    q = np.linspace(-0.5, 0.5, 65) * T
+    X = np.empty((n, 65))
+    Y = np.empty((n, 65))
+    if tr > 0:
+        for j, dq in enumerate(q):
+            X[:, j], Y[:, j] = _positions_at(u, C, m, sensor, t_mid + dq)
+    else:
+        X, Y = positions(u, C, m, sensor, q)
+    ra, dec = unit_to_radec(stars.u_icrs[idx])
+    out["HIP"] = stars.ids[idx]
+    out["RA_DEG"] = np.degrees(ra)
+    out["DEC_DEG"] = np.degrees(dec)
+    out["VMAG"] = stars.vmag[idx]
+    out["X"], out["Y"] = X[:, 32], Y[:, 32]
+    out["X_START"], out["Y_START"] = X[:, 0], Y[:, 0]
+    out["X_END"], out["Y_END"] = X[:, -1], Y[:, -1]
+    out["FLUX_E"] = flux
+    lo, hi = scene.guide_mag_range
+    on = ((out["X"] >= -0.5) & (out["X"] < sensor.width_px - 0.5)
+          & (out["Y"] >= -0.5) & (out["Y"] < sensor.height_px - 0.5))
+    out["GUIDE"] = (on & (out["VMAG"] >= lo) & (out["VMAG"] <= hi)).astype(np.int16)
+    bg = (sensor.background_e_per_px_per_s + sensor.dark_current_e_per_s) * T
+    noise = np.sqrt(peak + bg + sensor.read_noise_e ** 2 + sensor.adc_gain_e_per_dn ** 2 / 12)
+    out["PEAK_SNR"] = peak / noise
+    out["LENGTH_PX"] = np.hypot(np.diff(X, axis=1), np.diff(Y, axis=1)).sum(axis=1)
+    out["ANGLE_DEG"] = np.degrees(np.arctan2(out["Y_END"] - out["Y_START"],
+                                             out["X_END"] - out["X_START"]))
+    return out
+
+
+def _positions_at(u, C, motion, sensor, t_each):
+    """Position of star i at its own time t_each[i]."""
+    Cs = propagate(C, motion, np.asarray(t_each, dtype=float))  # (n, 3, 3)
+    from sim.camera import project
+    return project(sensor, np.einsum("nij,nj->ni", Cs, u))
+
+
+def _attitudes(scene: Scene):
+    T = scene.exposure_s
+    Cs = propagate(scene.attitude, scene.motion, np.array([-T / 2, 0.0, T / 2]))
+    return Cs[0], scene.attitude, Cs[2]
+
+
+def render(scene: Scene, sensor: Sensor, *, rng=None, ideal: bool = False,
+           integrated: bool = True, effects: DetectorEffects | None = None,
+           max_skew: float = 0.02) -> Frame:
+    """Render one frame.
+
+    Parameters
+    ----------
+    scene : Scene
+    sensor : Sensor
+    rng : numpy.random.Generator, int or None
+        Randomness of the noise (fixed patterns come from ``sensor.fpn_seed``).
+    ideal : bool
+        float32 expected electrons (stars + uniform background + mean dark),
+        no noise, no quantisation.
+    integrated : bool
+        Pixel-integrated spots (default) or point-sampled (eq 1 literally).
+    effects : DetectorEffects, optional
+        Switch individual detector effects off.
+    max_skew : float
+        Criterion of the normal approximation of shot + read noise
+        (:func:`sim.noise.shot_and_read`).
+
+    Returns
+    -------
+    Frame
+    """
+    gen, seed = normalize_rng(rng)
+    effects = effects or DetectorEffects()
+    sig = star_signal(scene, sensor, integrated=integrated)
+    W, H = sensor.width_px, sensor.height_px
+    img = accumulate(sig.patches, sig.x0, sig.y0, width=W, height=H)
+    T = scene.exposure_s
+    if ideal:
+        bg = ((sensor.background_e_per_px_per_s if effects.background else 0.0)
+              + (sensor.dark_current_e_per_s if effects.dark_current else 0.0)) * T
+        pixels = (img + bg).astype(np.float32)
+    else:
+        lam = expected_charge(img, sensor, exposure_s=T, effects=effects)
+        e = shot_and_read(lam, sensor, effects=effects, rng=gen, max_skew=max_skew)
+        if effects.cosmic_rays:
+            cr = cosmic_charge(e.shape, sensor, exposure_s=T, rng=gen)
+            if cr is not None:
+                e += cr
+        pixels = quantize(e, sensor, full_well=effects.full_well)
+    C0, C1, C2 = _attitudes(scene)
+    log.debug("rendered %d stars", len(sig.truth))
+    return Frame(pixels=pixels, truth=sig.truth, attitude_start=C0, attitude_mid=C1,
+                 attitude_end=C2, sensor=sensor, epoch=scene.epoch, exposure_s=T,
+                 motion=scene.motion, seed=seed, ideal=ideal)
+

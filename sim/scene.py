@@ -1,0 +1,179 @@
+"""What a frame looks at: attitude, motion, exposure, epoch and the stars in the field.
+
+A :class:`Scene` is referenced to its own mid-exposure: ``attitude`` is the
+ICRS -> sensor matrix at t = 0 and ``motion`` gives omega(t) with t in
+seconds from that instant.  :func:`scene_sequence` builds the scenes of a
+continuous rotation (frame k at t_k = k * interval, attitude propagated,
+motion time-shifted, epoch advanced).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from catalog.field import DEFAULT_GUIDE_MAG_RANGE, FieldStars
+from catalog.stars import DEFAULT_EPOCH
+from sim.attitude import AngularMotion, attitude_from_radec_roll, propagate
+from sim.camera import unproject
+from sim.errors import StarsmearError
+from sim.sensor import Sensor
+
+__all__ = ["Scene", "scene_sequence", "shift_motion", "DEFAULT_EPOCH", "epoch_plus"]
+
+log = logging.getLogger(__name__)
+
+
+
+def shift_motion(motion: AngularMotion, t0_s: float) -> AngularMotion:
+    """The same motion with its time origin moved to ``t0_s``: omega'(t) = omega(t + t0)."""
+    w = 2 * np.pi * motion.jitter_freq_hz
+    return AngularMotion(rate_rad_s=motion.rate_rad_s + motion.accel_rad_s2 * t0_s,
+                         accel_rad_s2=motion.accel_rad_s2, jitter_amp_rad=motion.jitter_amp_rad,
+                         jitter_freq_hz=motion.jitter_freq_hz,
+                         jitter_phase_rad=motion.jitter_phase_rad + w * t0_s)
+
+
+def epoch_plus(epoch: str, dt_s: float) -> str:
+    """ISO-8601 UTC ``epoch`` advanced by ``dt_s`` seconds (microsecond precision)."""
+    if dt_s == 0:
+        return epoch
+    from astropy.time import Time, TimeDelta
+
+    try:
+        t = Time(epoch, format="isot", scale="utc")
+    except ValueError:
+        raise StarsmearError(f"epoch {epoch!r} is not an ISO-8601 UTC time") from None
+    t = t + TimeDelta(dt_s, format="sec")
+    t.precision = 6
+    return t.isot
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Scene:
+    """One exposure's input.
+
+    Parameters
+    ----------
+    attitude : (3, 3) array
+        Mid-exposure attitude (ICRS -> sensor).
+    stars : catalog.field.FieldStars
+        Candidate stars (unit vectors at the epoch).
+    exposure_s : float
+        Exposure time T (> 0).
+    motion : AngularMotion
+        Body motion, t from mid-exposure.
+    epoch : str
+        Mid-exposure instant, ISO-8601 UTC.
+    guide_mag_range : (float, float)
+        V range of guide stars (truth column GUIDE).
+    flux_e_per_s : (n,) array, optional
+        Electron rates overriding the photometry of eq (2) (e.g. for tests).
+    """
+
+    attitude: np.ndarray
+    stars: FieldStars
+    exposure_s: float
+    motion: AngularMotion = field(default_factory=AngularMotion)
+    epoch: str = DEFAULT_EPOCH
+    guide_mag_range: tuple[float, float] = DEFAULT_GUIDE_MAG_RANGE
+    flux_e_per_s: np.ndarray | None = None
+
+    def __post_init__(self):
+        C = np.asarray(self.attitude, dtype=float)
+        if C.shape != (3, 3) or not np.allclose(C @ C.T, np.eye(3), atol=1e-9):
+            raise StarsmearError("scene attitude must be a 3 x 3 rotation matrix")
+        object.__setattr__(self, "attitude", C)
+        if not np.isfinite(self.exposure_s) or self.exposure_s <= 0:
+            raise StarsmearError(f"exposure must be positive and finite, got {self.exposure_s!r}")
+        if self.flux_e_per_s is not None:
+            f = np.asarray(self.flux_e_per_s, dtype=float).reshape(-1)
+            if f.shape != (len(self.stars),) or not np.all(np.isfinite(f)) or np.any(f < 0):
+                raise StarsmearError("flux_e_per_s needs one finite non-negative rate per star")
+            object.__setattr__(self, "flux_e_per_s", f)
+
+    @classmethod
+    def from_pointing(cls, ra_rad: float, dec_rad: float, roll_rad: float = 0.0, *,
+                      sensor: Sensor, exposure_s: float, motion: AngularMotion | None = None,
+                      epoch: str | None = None, catalog=None, max_vmag: float | None = None,
+                      guide_mag_range=DEFAULT_GUIDE_MAG_RANGE) -> Scene:
+        """The catalog stars that can touch the detector for this pointing.
+
+        ``catalog`` defaults to ``catalog.load.load_catalog()`` (Hipparcos-2).
+        """
+        from catalog.field import stars_in_field
+
+        if catalog is None:
+            from catalog.load import load_catalog
+            catalog = load_catalog()
+        motion = motion or AngularMotion()
+        epoch = epoch or DEFAULT_EPOCH
+        C = attitude_from_radec_roll(ra_rad, dec_rad, roll_rad)
+        stars = stars_in_field(catalog, C, sensor, epoch=epoch, motion=motion,
+                               exposure_s=_span_s(sensor, exposure_s), max_vmag=max_vmag)
+        return cls(attitude=C, stars=stars, exposure_s=exposure_s, motion=motion, epoch=epoch,
+                   guide_mag_range=guide_mag_range)
+
+    @classmethod
+    def from_pixels(cls, x_px, y_px, *, sensor: Sensor, exposure_s: float,
+                    flux_e_per_s=None, vmag=None, motion: AngularMotion | None = None,
+                    attitude: np.ndarray | None = None, epoch: str = DEFAULT_EPOCH,
+                    teff_k=None) -> Scene:
+        """Synthetic stars placed at mid-exposure pixel positions (x, y).
+
+        Give either ``flux_e_per_s`` (electron rates) or ``vmag``.  ``ids``
+        are 1..n; the default attitude points at RA = Dec = 0, roll 0.
+        """
+        x = np.atleast_1d(np.asarray(x_px, dtype=float))
+        y = np.atleast_1d(np.asarray(y_px, dtype=float))
+        C = attitude_from_radec_roll(0.0, 0.0, 0.0) if attitude is None else np.asarray(attitude)
+        u = unproject(sensor, x, y) @ C  # sensor -> ICRS: u = C^T s
+        n = len(x)
+        vm = np.full(n, 5.0) if vmag is None else np.broadcast_to(np.asarray(vmag, float), (n,))
+        te = np.full(n, 5800.0) if teff_k is None else np.broadcast_to(np.asarray(teff_k), (n,))
+        stars = FieldStars(index=np.arange(n), ids=np.arange(1, n + 1), vmag=np.array(vm),
+                           b_v=np.full(n, 0.65), teff_k=np.array(te, float), u_icrs=u)
+        flux = None if flux_e_per_s is None else np.broadcast_to(
+            np.asarray(flux_e_per_s, float), (n,)).copy()
+        return cls(attitude=C, stars=stars, exposure_s=exposure_s,
+                   motion=motion or AngularMotion(), epoch=epoch, flux_e_per_s=flux)
+
+
+def _span_s(sensor: Sensor, exposure_s: float) -> float:
+    """Time span a frame's light arrives over (exposure + rolling-shutter read-out)."""
+    return exposure_s + (sensor.height_px - 1) * sensor.row_readout_us * 1e-6
+
+
+def scene_sequence(ra_rad: float, dec_rad: float, roll_rad: float = 0.0, *, sensor: Sensor,
+                   exposure_s: float, frames: int, interval_s: float,
+                   motion: AngularMotion | None = None, epoch: str | None = None,
+                   catalog=None, max_vmag: float | None = None) -> list[Scene]:
+    """Scenes of ``frames`` exposures of one continuous rotation.
+
+    Frame 0 is centred on the given pointing and epoch; frame k's mid-exposure
+    is ``k * interval_s`` later, its attitude propagated along ``motion``.
+    """
+    if frames < 1:
+        raise StarsmearError(f"--frames must be at least 1, got {frames}")
+    if frames > 1 and (not np.isfinite(interval_s) or interval_s < exposure_s):
+        raise StarsmearError("the frame interval must be finite and at least the exposure")
+    if catalog is None:
+        from catalog.load import load_catalog
+        catalog = load_catalog()
+    from catalog.field import stars_in_field
+
+    motion = motion or AngularMotion()
+    epoch = epoch or DEFAULT_EPOCH
+    C0 = attitude_from_radec_roll(ra_rad, dec_rad, roll_rad)
+    t = np.arange(frames) * interval_s
+    Cs = propagate(C0, motion, t) if frames > 1 else C0[None]
+    out = []
+    for k in range(frames):
+        m = shift_motion(motion, float(t[k]))
+        ep = epoch_plus(epoch, float(t[k]))
+        stars = stars_in_field(catalog, Cs[k], sensor, epoch=ep, motion=m,
+                               exposure_s=_span_s(sensor, exposure_s), max_vmag=max_vmag)
+        out.append(Scene(attitude=Cs[k], stars=stars, exposure_s=exposure_s, motion=m, epoch=ep))
+    return out

@@ -1,0 +1,121 @@
+"""Noise statistics against the model: Poisson, read noise, PRNU, ADC; window = crop."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import poisson
+
+from sim.adc import quantize
+from sim.attitude import AngularMotion
+from sim.noise import DetectorEffects, exact_poisson_range, fixed_patterns, shot_and_read
+from sim.render import render
+from sim.scene import Scene
+from sim.sensor import Sensor
+from sim.windows import render_windows
+
+N = 400_000
+ON = DetectorEffects()
+
+
+def test_exact_poisson_where_lambda_is_small():
+    s = dataclasses.replace(Sensor(), read_noise_e=0.0)
+    rng = np.random.default_rng(1)  # seed 1: any fixed seed; tolerances are ~5 sigma
+    e = shot_and_read(np.full(N, 3.0, np.float32), s, effects=ON, rng=rng)
+    assert np.all(e == np.round(e))  # whole electrons
+    for k in range(8):
+        p = poisson.pmf(k, 3.0)
+        assert np.mean(e == k) == pytest.approx(p, abs=5 * math.sqrt(p * (1 - p) / N))
+    assert e.mean() == pytest.approx(3.0, abs=5 * math.sqrt(3 / N))
+    assert e.var() == pytest.approx(3.0, rel=0.02)
+
+
+@pytest.mark.parametrize("lam,sr", [(200.0, 30.0), (5.0, 75.0), (5000.0, 0.0)])
+def test_shot_plus_read_mean_and_variance(lam, sr):
+    s = dataclasses.replace(Sensor(), read_noise_e=sr)
+    rng = np.random.default_rng(2)  # seed 2: any fixed seed
+    e = shot_and_read(np.full(N, lam, np.float32), s, effects=ON, rng=rng).astype(float)
+    var = lam + sr * sr
+    assert e.mean() == pytest.approx(lam, abs=5 * math.sqrt(var / N))
+    assert e.var() == pytest.approx(var, rel=5 * math.sqrt(2 / N))
+
+
+def test_read_noise_alone():
+    s = dataclasses.replace(Sensor(), read_noise_e=40.0)
+    rng = np.random.default_rng(3)  # seed 3: any fixed seed
+    e = shot_and_read(np.zeros(N, np.float32), s, effects=dataclasses.replace(ON, shot_noise=False),
+                      rng=rng)
+    assert e.std() == pytest.approx(40.0, rel=5 * math.sqrt(0.5 / N))
+
+
+def test_normal_approximation_range():
+    # gamma = lam / (lam + s^2)^1.5 peaks at 0.385 / s: with 30 e- read noise nothing is exact
+    assert exact_poisson_range(30.0, 0.02) == (0.0, 0.0)
+    lo, hi = exact_poisson_range(5.0, 0.02)
+    for lam in (lo, hi):
+        assert lam / (lam + 25.0) ** 1.5 == pytest.approx(0.02, rel=1e-6)
+    assert exact_poisson_range(0.0, 0.02) == (0.0, 2500.0)
+
+
+def test_prnu_and_dsnu_fixed_patterns():
+    s = dataclasses.replace(Sensor(), prnu_rms=0.02, dsnu_rms_e_per_s=50.0, fpn_seed=5)
+    fp = fixed_patterns(s)
+    assert fp.gain.std() == pytest.approx(0.02, rel=0.01)
+    assert fp.gain.mean() == pytest.approx(1.0, abs=1e-4)
+    assert fp.dsnu_e_per_s.std() == pytest.approx(50.0, rel=0.01)
+    other = fixed_patterns(dataclasses.replace(s, fpn_seed=6))
+    assert not np.array_equal(fp.gain, other.gain)
+    # a uniform illumination through PRNU only: the frame is exactly the gain map
+    sc = Scene.from_pixels([], [], sensor=s, exposure_s=1.0)
+    eff = dataclasses.replace(DetectorEffects.none(), background=True, prnu=True)
+    s_bg = dataclasses.replace(s, background_e_per_px_per_s=1000.0, full_well_e=1e6, adc_bits=16)
+    a = render(sc, s_bg, rng=0, effects=eff).pixels
+    b = render(sc, s_bg, rng=99, effects=eff).pixels
+    assert np.array_equal(a, b)  # same sensor, same pattern in every frame
+    g = s_bg.adc_gain_e_per_dn
+    np.testing.assert_array_equal(a, np.floor(np.float32(1000.0) * fixed_patterns(s_bg).gain
+                                              * np.float32(1 / g)).astype(np.uint16))
+
+
+def test_adc_eq3():
+    s = Sensor(full_well_e=4096.0 * 10, adc_bits=12)  # gain 10 e-/DN
+    dn = quantize(np.array([-5.0, 0.0, 9.99, 10.0, 25.0, 5e4]), s)
+    np.testing.assert_array_equal(dn, [0, 0, 0, 1, 2, 4095])
+    assert dn.dtype == np.uint16
+    biased = quantize(np.array([0.0, 10.0]), dataclasses.replace(s, adc_bias_dn=100.0))
+    np.testing.assert_array_equal(biased, [100, 101])
+
+
+def test_cosmic_rays_appear_at_the_rate():
+    s = dataclasses.replace(Sensor(), cosmic_rate_per_cm2_s=2000.0)
+    sc = Scene.from_pixels([], [], sensor=s, exposure_s=0.05)
+    eff = dataclasses.replace(DetectorEffects.none(), cosmic_rays=True)
+    fr = render(sc, s, rng=4, ideal=False, effects=eff)  # seed 4: any fixed seed
+    area_cm2 = (1024 * 18e-4) ** 2
+    assert fr.pixels.any()
+    off = render(sc, s, rng=4, effects=DetectorEffects.none()).pixels
+    assert not off.any()
+    assert area_cm2 * 2000 * 0.05 > 100  # ~340 expected hits, so "any" is certain
+
+
+def test_windows_equal_crops_of_the_full_frame():
+    s = Sensor()
+    rng = np.random.default_rng(8)  # seed 8: fixes the star layout
+    x, y = rng.uniform(30, 990, 40), rng.uniform(30, 990, 40)
+    sc = Scene.from_pixels(x, y, sensor=s, exposure_s=0.05, flux_e_per_s=np.full(40, 2e5),
+                           motion=AngularMotion.constant(np.radians([2.0, 1.0, 3.0])))
+    full = render(sc, s, ideal=True)
+    centres = np.c_[x, y]
+    centres[0] = (3.0, 500.0)  # not fully on the detector: dropped
+    w = render_windows(sc, s, centres, 21, ideal=True)
+    assert 0 not in w.index and len(w.index) == 39
+    for k, (ox, oy) in enumerate(w.origins_xy):
+        np.testing.assert_allclose(w.pixels[k], full.pixels[oy:oy + 21, ox:ox + 21], rtol=1e-6,
+                                   atol=1e-3)
+    # fixed patterns at the window's coordinates: PRNU-only frames crop exactly too
+    eff = dataclasses.replace(DetectorEffects.none(), background=True, prnu=True)
+    fr = render(sc, s, rng=0, effects=eff).pixels
+    wn = render_windows(sc, s, centres, 21, rng=0, effects=eff)
+    for k, (ox, oy) in enumerate(wn.origins_xy):
+        np.testing.assert_array_equal(wn.pixels[k], fr[oy:oy + 21, ox:ox + 21])

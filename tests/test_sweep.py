@@ -1,0 +1,147 @@
+"""`starsmear sweep`: identical results for any worker count, resume after SIGKILL,
+a real external Dask cluster, and bad input."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+TIME_COLUMNS = {"time_100_frames_s"}  # wall-time measurements: the only non-seeded columns
+SMALL = ["--rates", "0.5,3", "--exposures-ms", "50", "--methods", "simple,traditional",
+         "--frames", "4", "--seed", "3", "--chunk-frames", "2", "--no-progress"]
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return [{k: v for k, v in r.items() if k not in TIME_COLUMNS} for r in csv.DictReader(fh)]
+
+
+def _cli(*argv, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "experiments.cli", *map(str, argv)],
+                          capture_output=True, text=True, timeout=kw.pop("timeout", 300), **kw)
+
+
+def test_same_results_with_one_and_two_workers(tmp_path, run_cli):
+    code, _, err = run_cli("sweep", *SMALL, "--workers", 1, "-o", tmp_path / "w1.csv")
+    assert code == 0, err
+    code, _, err = run_cli("sweep", *SMALL, "--workers", 2, "-o", tmp_path / "w2.csv")
+    assert code == 0, err
+    a, b = _rows(tmp_path / "w1.csv"), _rows(tmp_path / "w2.csv")
+    assert len(a) == 4 and a == b
+    assert {r["method"] for r in a} == {"simple", "traditional"}
+    # a different seed gives different numbers (the seed really drives the frames)
+    code, _, _ = run_cli("sweep", *SMALL[:-5], "--seed", 4, "--chunk-frames", 2, "--no-progress",
+                         "--workers", 1, "-o", tmp_path / "s4.csv")
+    assert code == 0 and _rows(tmp_path / "s4.csv") != a
+
+
+def test_resume_after_sigkill_matches_uninterrupted(tmp_path):
+    args = ["sweep", "--rates", "1,2,3", "--exposures-ms", "50", "--methods", "simple",
+            "--frames", "12", "--seed", "1", "--chunk-frames", "1", "--workers", "1", "--no-progress"]
+    ref = tmp_path / "ref.csv"
+    assert _cli(*args, "-o", ref).returncode == 0
+    out = tmp_path / "run.csv"
+    parts = tmp_path / "run.csv.parts"
+    p = subprocess.Popen([sys.executable, "-m", "experiments.cli", *args, "-o", str(out)],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        if parts.exists() and len(list(parts.glob("c*.json"))) >= 5:
+            break
+        time.sleep(0.02)
+    os.killpg(p.pid, signal.SIGKILL)
+    p.wait()
+    done = len(list(parts.glob("c*.json")))
+    assert 5 <= done < 36 and not out.exists(), "the kill must land mid-sweep"
+    r = _cli(*args, "--resume", "-o", out)
+    assert r.returncode == 0, r.stderr
+    assert _rows(out) == _rows(ref)
+    assert len(list(parts.glob("c*.json"))) == 36
+    assert not list(parts.glob(".*.tmp"))  # no half-written part survives
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_external_dask_cluster(tmp_path, run_cli):
+    port = _free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    sched = subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1",
+                              "--port", str(port), "--no-dashboard"], stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL, start_new_session=True, cwd=tmp_path)
+    worker = subprocess.Popen([sys.executable, "-m", "dask", "worker", addr, "--nworkers", "1",
+                               "--nthreads", "1", "--no-dashboard"], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL, start_new_session=True, cwd=tmp_path)
+    try:
+        code, _, err = run_cli("sweep", *SMALL, "--scheduler", addr, "-o", tmp_path / "ext.csv")
+        assert code == 0, err
+        code, _, err = run_cli("sweep", *SMALL, "--workers", 1, "-o", tmp_path / "local.csv")
+        assert code == 0, err
+        assert _rows(tmp_path / "ext.csv") == _rows(tmp_path / "local.csv")
+    finally:
+        for proc in (worker, sched):
+            os.killpg(proc.pid, signal.SIGTERM)
+        for proc in (worker, sched):
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+
+
+@pytest.mark.parametrize("argv,match", [
+    (["--rates", "", "--exposures-ms", "50", "--methods", "simple"], "empty"),
+    (["--rates", "1,1", "--exposures-ms", "50", "--methods", "simple"], "repeated"),
+    (["--rates", "1", "--exposures-ms", "150", "--methods", "simple"], "longer than the frame interval"),
+    (["--rates", "-1", "--exposures-ms", "50", "--methods", "simple"], "must not be negative"),
+    (["--rates", "1", "--exposures-ms", "50", "--methods", "nosuch"], "unknown method"),
+    (["--exposures-ms", "50", "--methods", "simple"], "needs --rates"),
+])
+def test_bad_grids(tmp_path, run_cli, argv, match):
+    out = tmp_path / "r.csv"
+    code, _, err = run_cli("sweep", *argv, "-o", out)
+    assert code == 2 and err.startswith("starsmear: error: ") and match in err, err
+    assert not out.exists() and not (tmp_path / "r.csv.parts").exists()
+
+
+def test_unreachable_scheduler_fails_fast(tmp_path, run_cli):
+    t0 = time.monotonic()
+    code, _, err = run_cli("sweep", *SMALL, "--scheduler", f"tcp://127.0.0.1:{_free_port()}",
+                           "-o", tmp_path / "r.csv")
+    assert code == 2 and "cannot reach the Dask scheduler" in err
+    assert time.monotonic() - t0 < 15
+
+
+def test_resume_refuses_a_different_grid(tmp_path, run_cli):
+    out = tmp_path / "r.csv"
+    assert run_cli("sweep", *SMALL, "--workers", 1, "-o", out)[0] == 0
+    before = out.read_bytes()
+    parts_before = sorted(p.name for p in (tmp_path / "r.csv.parts").iterdir())
+    other = [a if a != "0.5,3" else "0.5,4" for a in SMALL]
+    code, _, err = run_cli("sweep", *other, "--workers", 1, "--resume", "-o", out)
+    assert code == 2 and "different grid" in err
+    assert out.read_bytes() == before
+    assert sorted(p.name for p in (tmp_path / "r.csv.parts").iterdir()) == parts_before
+    # and a plain re-run without --resume/--overwrite does not clobber it either
+    code, _, err = run_cli("sweep", *SMALL, "--workers", 1, "-o", out)
+    assert code == 2 and "already exists" in err and out.read_bytes() == before
+
+
+def test_plot_from_results(tmp_path, run_cli):
+    out = tmp_path / "r.csv"
+    assert run_cli("sweep", *SMALL, "--workers", 1, "-o", out)[0] == 0
+    code, _, err = run_cli("plot", out, "-o", tmp_path / "p.png")
+    assert code == 0, err
+    assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    code, _, err = run_cli("plot", tmp_path / "missing.csv")
+    assert code == 2 and "not found" in err
