@@ -128,6 +128,12 @@ def wcs_header(C_mid: np.ndarray, sensor: Sensor) -> fits.Header:
     """FITS header cards of :func:`make_wcs` (with the SIP residual as a comment)."""
     w, fit = make_wcs(C_mid, sensor)
     hdr = w.to_header(relax=True)
+    # astropy writes PCi_j + CDELTi; the contract (and most star-tracker tools) want CDi_j
+    for key in ("PC1_1", "PC1_2", "PC2_1", "PC2_2", "CDELT1", "CDELT2"):
+        hdr.remove(key, ignore_missing=True)
+    for i in range(2):
+        for j in range(2):
+            hdr[f"CD{i + 1}_{j + 1}"] = (float(w.wcs.cd[i, j]), "[deg/px] linear transformation")
     if fit is not None:
         hdr["SIPRESF"] = (fit.forward_max_px, "[px] max SIP forward fit residual")
         hdr["SIPRESI"] = (fit.inverse_max_px, "[px] max SIP inverse fit residual")

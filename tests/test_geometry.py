@@ -155,3 +155,22 @@ def test_streak_length_matches_eq6():
     eq6 = 3.0 * np.pi / 180 * 0.05 * 51.957 / 0.018
     assert eq6 == pytest.approx(7.556, abs=1e-3)
     assert ys[1] - ys[0] == pytest.approx(eq6, rel=1e-6) and abs(xs[1] - xs[0]) < 1e-9
+
+
+def test_header_carries_a_cd_matrix_and_reads_back():
+    from astropy.io import fits
+    from astropy.wcs import WCS
+
+    from sim.wcs import wcs_header
+
+    C = attitude_from_radec_roll(np.radians(120.0), np.radians(-30.0), np.radians(25.0))
+    for sensor in (SENSOR, DISTORTED):
+        hdr = wcs_header(C, sensor)
+        assert {"CD1_1", "CD1_2", "CD2_1", "CD2_2"} <= set(hdr) and "PC1_1" not in hdr
+        assert hdr["RADESYS"] == "ICRS" and hdr["CTYPE1"].startswith("RA---TAN")
+        w = WCS(fits.Header.fromstring(hdr.tostring()))
+        x, y = _random_pixels(200, 6)
+        r, d = unit_to_radec(unproject(sensor, x, y) @ C)
+        px, py = w.all_world2pix(np.degrees(r), np.degrees(d), 0, tolerance=1e-10)
+        tol = 1e-6 if sensor is SENSOR else 1e-3
+        assert np.max(np.hypot(px - x, py - y)) < tol

@@ -30,9 +30,8 @@ def add_arguments(p) -> None:
                    help="body rate about the sensor x, y, z axes (deg/s; default 0,0,0)")
     p.add_argument("--exposure-ms", type=float, default=50.0, metavar="MS",
                    help="exposure time (ms; default 50)")
-    p.add_argument("--seed", type=int, default=None, metavar="N",
-                   help="noise seed; the same seed writes the same bytes (default: random, "
-                        "recorded in SEED)")
+    p.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="noise seed; the same command and seed write the same bytes (default 0)")
     p.add_argument("--ideal", action="store_true",
                    help="float32 expected electrons: no noise, no quantisation")
     p.add_argument("--frames", type=int, default=1, metavar="K",
