@@ -88,7 +88,9 @@ def plot_frame_errors(curves: dict[str, dict[str, np.ndarray]], out: Path, *, ti
                              squeeze=False)
     for ax, (label, by_method) in zip(axes[0], curves.items()):
         for m, err in by_method.items():
-            ax.plot(np.arange(1, len(err) + 1), err, lw=1.2, label=m)
+            ours = m not in ("simple", "complex", "traditional")
+            ax.plot(np.arange(1, len(err) + 1), err, lw=1.0 if ours else 1.3,
+                    ls="--" if ours else "-", label=f"{m} (ours)" if ours else m)
         ax.set(title=label, xlabel="frame", ylabel="angular-distance error (arcsec)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)

@@ -44,6 +44,17 @@ def _ratio(a, b) -> str:
     return f"{a / b:.2f}"
 
 
+def _ours_vs_simple(rows) -> str:
+    """'with perfect calibration, simple/mlfit = ...' at the fastest, longest cell."""
+    key = max((r["angular_rate_deg_s"], r["exposure_ms"]) for r in rows)
+    cell = {r["method"]: r for r in rows if (r["angular_rate_deg_s"], r["exposure_ms"]) == key}
+    if not {"simple", "mlfit", "streak"} <= set(cell):
+        return "not run"
+    s, m, k = (cell[n].get("err_clean_mean_arcsec", float("nan")) for n in ("simple", "mlfit", "streak"))
+    return (f"with perfect calibration at {key[0]:g} °/s, {key[1]:g} ms the simple template's error "
+            f"is {s / m:.1f}× mlfit's and {s / k:.1f}× streak's ({s:.1f}″ vs {m:.1f}″ and {k:.1f}″)")
+
+
 def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed) -> None:
     L = ["# starsmear reproduction of Pan et al. (2022), Tables 2-7", "",
          f"{frames} frames per condition, seed {seed}. Every number below was measured in this "
@@ -114,18 +125,47 @@ def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed) ->
               f"{t50['rate_mean']:.3f} (paper 10.14″ / 0.97 and 18.09″ / 0.71).", ""]
     # ---- extra methods
     L += ["## All methods, including ours (not in tables.csv)", "",
-          "| rate (°/s) | exp (ms) | method | Δθ mean (″) | Δθ 3σ (″) | γ mean | γ min | correct γ | "
-          "false γ | median star error (px) | attitude cross-boresight rms (″) | roll rms (″) | "
-          "t/100 frames (s) |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          "| rate (°/s) | exp (ms) | method | Δθ mean (″) | Δθ perfect calibration (″) | Δθ 3σ (″) | "
+          "γ mean | γ min | correct γ | false γ | median star error (px) | "
+          "attitude cross-boresight rms (″) | roll rms (″) | t/100 frames (s) |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in group_rows:
         L.append(f"| {r['angular_rate_deg_s']:g} | {r['exposure_ms']:g} | {r['method']} | "
-                 f"{_f(r['err_mean_arcsec'])} | {_f(r['err_3sigma_arcsec'])} | {_f(r['rate_mean'], 3)} | "
+                 f"{_f(r['err_mean_arcsec'])} | {_f(r.get('err_clean_mean_arcsec'))} | "
+                 f"{_f(r['err_3sigma_arcsec'])} | {_f(r['rate_mean'], 3)} | "
                  f"{_f(r['rate_min'], 3)} | {_f(r['correct_rate_mean'], 3)} | "
                  f"{_f(r['false_rate_mean'], 3)} | {_f(r['star_err_median_px'], 3)} | "
                  f"{_f(r['cross_boresight_rms_arcsec'])} | {_f(r['roll_rms_arcsec'])} | "
                  f"{_f(r['time_100_frames_s'], 3)} |")
-    L += ["", "correct γ: centroid within 2 px of the truth; false γ: reported but farther "
-          "(the paper's γ counts both).", ""]
+    L += ["", "Δθ perfect calibration: the same detections scored through the exact camera model "
+          "(no plate-scale residual): what a flawless sensor would give. correct γ: centroid within "
+          "2 px of the truth; false γ: reported but farther (the paper's γ counts both).", ""]
+    # ---- why we differ
+    L += ["## Where our simulation differs from the paper, and why", "",
+          "- **The error floor.** A clean simulation scores every method at 1-5″ at 1 °/s (column "
+          "'perfect calibration' above); the paper's 8-11″ at 1 °/s is a floor set by its ground "
+          "test, not by centroiding. We model it as a plate-scale residual of the camera model, "
+          "calibrated once (Table 5 / simple / 50 ms); it adds the same systematic term to every "
+          "method and every cell, so it also flattens the paper's percentages between methods.",
+          "- **The traditional method's accuracy.** Ours loses fragmented streaks exactly as the "
+          "paper says (γ falls from ≈1.0 at 1 °/s to ≈0.7 at 3 °/s, 86 ms) but the windows it "
+          "keeps are the clean ones, so its error stays close to the template methods'. The paper's "
+          "16-34″ imply that its implementation also accepted windows where a single fragment "
+          "survived the threshold (a partial centroid). We keep the method as specified "
+          "(threshold, 4-connected components, exactly one, grey-weighted centroid) rather than "
+          "tuning it towards the paper's numbers; the false/correct split above shows what it "
+          "accepts.",
+          "- **The 3σ spread.** Ours is smaller: the calibrated residual is the same in every "
+          "frame, while a turntable test varies from frame to frame (vibration, seeing, pointing "
+          "through the atmosphere).",
+          "- **Extraction rate at short exposure for traditional.** Ours rises from 86 to 50 ms "
+          "(shorter streaks fragment less); the paper's falls (0.89 → 0.71). We do not know why; "
+          "a threshold tied to the exposure would do it.",
+          "- **Times** are per 100 frames of windows in numpy/OpenCV on this machine, not the "
+          "paper's (embedded) processor; only the ratios between methods are comparable.",
+          "- **Our methods** (streak: full-length matched filter + weighted centroid; mlfit: "
+          "maximum likelihood on the pixelated smear model) keep every star at every rate and "
+          f"reach the calibration floor: {_ours_vs_simple(group_rows)}.", ""]
     # ---- the set-up
     L += ["## Set-up (our choices for what the paper does not give)", ""]
     for ts, g in grids:

@@ -41,7 +41,8 @@ __all__ = ["run_chunk", "simulate_frame", "write_results", "RESULT_COLUMNS", "st
 RESULT_COLUMNS = ["angular_rate_deg_s", "exposure_ms", "rate_axis_deg", "method",
                   "err_mean_arcsec", "err_3sigma_arcsec", "rate_mean", "rate_max", "rate_min",
                   "time_100_frames_s", *[c for c in SUMMARY_COLUMNS if c not in (
-                      "err_mean_arcsec", "err_3sigma_arcsec", "rate_mean", "rate_max", "rate_min")]]
+                      "err_mean_arcsec", "err_3sigma_arcsec", "rate_mean", "rate_max", "rate_min")],
+                  "err_clean_mean_arcsec"]
 
 
 @lru_cache(maxsize=2)
@@ -133,7 +134,9 @@ def _scoring_sensor(grid: Grid, sensor):
 
 def run_chunk(grid_map: dict, cond_index: int, frame_start: int, frame_stop: int) -> list[dict]:
     """Per-frame, per-method records of frames [start, stop) of one condition."""
+    from experiments.scoring import angular_distance_error
     from extract.registry import get_method
+    from sim.camera import unproject
 
     grid = Grid(**grid_map)
     cond = grid.conditions()[cond_index]
@@ -150,9 +153,15 @@ def run_chunk(grid_map: dict, cond_index: int, frame_start: int, frame_stop: int
             s = score_frame(ok=det["ok"], x=det["x"], y=det["y"], x_true=f["true_px"][:, 0],
                             y_true=f["true_px"][:, 1], u_catalog=f["u_catalog"], C_true=f["C"],
                             sensor=sensor, camera_sensor=model)
+            clean = s.err_arcsec
+            if model is not sensor:  # the same detections through a perfect camera model
+                ok = det["ok"]
+                clean = angular_distance_error(
+                    f["u_catalog"][ok], unproject(sensor, det["x"][ok], det["y"][ok])) * RAD_TO_ARCSEC
             records.append({"cond": cond_index, "frame": k, "method": name,
                             "n_guide": s.n_guide, "n_extracted": s.n_extracted,
                             "n_correct": s.n_correct, "err_arcsec": _num(s.err_arcsec),
+                            "err_clean_arcsec": _num(clean),
                             "star_err_px": [round(float(e), 6) for e in s.star_err_px],
                             "cross_boresight_arcsec": _num(s.cross_boresight_arcsec),
                             "roll_arcsec": _num(s.roll_arcsec), "time_s": dt,
@@ -184,6 +193,10 @@ def summary_rows(grid: Grid, records: list[dict]) -> list[dict]:
             recs = sorted((r for r in records if r["cond"] == ci and r["method"] == m),
                           key=lambda r: r["frame"])
             s = summarise([_score_of(r) for r in recs], pixel_arcsec=pix)
+            clean = np.array([np.nan if r.get("err_clean_arcsec") is None else r["err_clean_arcsec"]
+                              for r in recs], dtype=float)
+            s["err_clean_mean_arcsec"] = (float(np.mean(clean[np.isfinite(clean)]))
+                                          if np.isfinite(clean).any() else float("nan"))
             s.update(angular_rate_deg_s=cond.rate_deg_s, exposure_ms=cond.exposure_ms,
                      rate_axis_deg=cond.rate_axis_deg, method=m,
                      time_100_frames_s=100.0 * float(np.sum([r["time_s"] for r in recs]))

@@ -117,7 +117,8 @@ def _client(workers: int | None, scheduler: str | None):
         except ValueError as exc:
             raise StarsmearError(f"bad scheduler address {scheduler!r}: {exc}") from None
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=max(level, logging.WARNING))
+                           dashboard_address=None, worker_dashboard_address=None,
+                           silence_logs=max(level, logging.WARNING))
     return Client(cluster), cluster
 
 
