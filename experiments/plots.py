@@ -46,7 +46,7 @@ def plot_sweep(rows: list[dict], out: Path) -> Path:
             axes[0].plot(x, [float(r["err_mean_arcsec"]) for r in sel], **kw)
             axes[1].plot(x, [float(r["rate_mean"]) for r in sel], **kw)
     axes[0].set(xlabel="angular rate (°/s)", ylabel="angular-distance error, eq (15) (arcsec)",
-                title="error vs rate")
+                title="error vs rate", yscale="log")
     axes[1].set(xlabel="angular rate (°/s)", ylabel="extraction rate (extracted / guide stars)",
                 title="extraction rate vs rate", ylim=(0, 1.02))
     for ax in axes[:2]:
