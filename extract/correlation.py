@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from extract.context import FrameContext
+from extract.context import FrameContext, boresight_blur_px
 from extract.detections import (
     FLAG_EDGE,
     FLAG_REJECTED,
@@ -71,6 +71,11 @@ class CorrelationConfig:
         How eq (1) is evaluated for the static template; simple only.
     centroid_weights : {"eq12", "raw"}
         Weights of eq (14), see the module docstring.
+    per_window_template : bool
+        False (the paper): one template per frame, from the gyro rate at the
+        boresight by eq (6) (or the mean of the windows' streak vectors when
+        the context has no rate).  True: a template per window from its own
+        streak vector (position-dependent, includes roll).
     """
 
     template_px: int = 7
@@ -80,6 +85,7 @@ class CorrelationConfig:
     static_px: int = 3
     static_sampling: str = "integrated"
     centroid_weights: str = "eq12"
+    per_window_template: bool = False
 
     def __post_init__(self) -> None:
         if self.template_px < 1 or self.template_px % 2 == 0:
@@ -141,6 +147,12 @@ class _CorrelationExtractor:
         if n == 0:
             return out
         blur = ctx.blur_for(n)
+        if not self.config.per_window_template:
+            if ctx.omega_rad_s is not None:
+                frame_blur = boresight_blur_px(ctx.sensor, ctx.omega_rad_s, ctx.exposure_s)
+            else:
+                frame_blur = blur.mean(axis=0)
+            blur = np.broadcast_to(frame_blur, (n, 2))
         keys = [self._key(b) for b in blur]
         groups: dict[tuple, list[int]] = {}
         for i, k in enumerate(keys):

@@ -21,6 +21,7 @@ exactly S.  Only integer arithmetic is used.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -251,10 +252,35 @@ def smeared_gaussian(dx, dy, blur_px, sigma_px: float) -> np.ndarray:
     return across * np.where(small, along_point, along_streak)
 
 
+@functools.lru_cache(maxsize=16)
 def _grid(size_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel-centre offsets (dx, dy) of an M x M template (cached, read-only)."""
     h = size_px // 2
     c = np.arange(-h, h + 1, dtype=float)
-    return np.meshgrid(c, c)        # dx varies along axis 1 (x), dy along axis 0
+    dx, dy = np.meshgrid(c, c)      # dx varies along axis 1 (x), dy along axis 0
+    dx.setflags(write=False)
+    dy.setflags(write=False)
+    return dx, dy
+
+
+def _smeared_density(dx: np.ndarray, dy: np.ndarray, bx: float, by: float,
+                     s: float) -> np.ndarray:
+    """:func:`smeared_gaussian` for one scalar streak vector, with few numpy calls.
+
+    The same formula; the along-track erf pair is evaluated in one ``erf``
+    call on a stacked array (the closed form's cost on a 7 x 7 grid is call
+    overhead, not arithmetic).
+    """
+    L = math.hypot(bx, by)
+    if L < 1e-6:
+        return np.exp((dx * dx + dy * dy) * (-0.5 / (s * s))) * (1.0 / (2 * math.pi * s * s))
+    ux, uy = bx / L, by / L
+    k = 1.0 / (_SQRT2 * s)
+    a = (dx * ux + dy * uy) * k
+    p = dy * ux - dx * uy
+    e = erf(np.stack((a + 0.5 * L * k, a - 0.5 * L * k)))
+    across = np.exp(p * p * (-0.5 / (s * s)))
+    return across * (e[0] - e[1]) * (1.0 / (2.0 * L * math.sqrt(2 * math.pi) * s))
 
 
 def complex_template(sensor: Sensor, blur_px, *, flux_e: float, size_px: int = 7) -> np.ndarray:
@@ -282,8 +308,8 @@ def complex_template(sensor: Sensor, blur_px, *, flux_e: float, size_px: int = 7
     if size_px < 1 or size_px % 2 == 0:
         raise StarsmearError(f"template size M must be odd, got {size_px}")
     dx, dy = _grid(size_px)
-    dens = smeared_gaussian(dx, dy, np.asarray(blur_px, dtype=float).reshape(2),
-                            sensor.psf_sigma_px)
+    bx, by = (float(v) for v in np.asarray(blur_px, dtype=float).reshape(2))
+    dens = _smeared_density(dx, dy, bx, by, float(sensor.psf_sigma_px))
     return _to_grey(flux_e * dens, sensor)
 
 

@@ -1,0 +1,73 @@
+"""Full-frame streak detection (extract.fullframe) on rendered frames.
+
+Bounds measured on rendered Hipparcos fields (default sensor, 50 ms) with
+margins: at 0 and 3 deg/s every isolated guide star to V 5.5 is found, at
+least 90 % of the fainter ones (V 5.5-6.5), at most 3 false detections per
+frame, centroid rms below 0.4 px.  Known limit (not asserted): at 10 deg/s
+(25 px streaks) the along-track centroid of the peak degrades (see the
+module docstring and the bench).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from experiments.runner import _catalog
+from extract.context import FrameContext
+from extract.fullframe import detect_streaks, match_truth
+from sim.attitude import AngularMotion
+from sim.render import render
+from sim.scene import Scene
+from sim.sensor import Sensor
+
+
+def _isolated(tr, radius_px=12.0, dmag=2.5):
+    """Stars with no other star brighter than V + dmag within radius_px (no deblending)."""
+    pts = np.c_[tr["X"], tr["Y"]]
+    tree = cKDTree(pts)
+    return np.array([all(j == i or tr["VMAG"][j] > tr["VMAG"][i] + dmag
+                         for j in tree.query_ball_point(pts[i], radius_px))
+                     for i in range(len(tr))], dtype=bool)
+
+
+@pytest.mark.parametrize("rate_deg_s", [0.0, 3.0])
+def test_recall_and_false_alarms_on_rendered_frames(rate_deg_s):
+    sensor = Sensor()
+    a = math.radians(30.0)
+    w = math.radians(rate_deg_s) * np.array([math.cos(a), math.sin(a), 0.0])
+    sc = Scene.from_pointing(2.0, -0.3, 0.5, sensor=sensor, exposure_s=0.05,
+                             motion=AngularMotion.constant(w), catalog=_catalog())
+    ctx = FrameContext.from_rate(sensor, omega_rad_s=w, exposure_s=0.05)
+    fr = render(sc, sensor, rng=7)  # fixed seed: one reproducible noise frame
+    det = detect_streaks(fr.pixels, ctx)
+    tr = fr.truth
+    guide = (tr["GUIDE"] == 1) & _isolated(tr)
+    bright = match_truth(det["x"], det["y"], tr[guide & (tr["VMAG"] <= 5.5)])
+    faint = match_truth(det["x"], det["y"], tr[guide & (tr["VMAG"] > 5.5)])
+    assert bright.n_guide >= 20 and faint.n_guide >= 20   # the field has enough stars
+    assert bright.recall == 1.0
+    assert faint.recall >= 0.90
+    m = match_truth(det["x"], det["y"], tr)
+    assert m.n_false <= 3
+    assert np.sqrt(np.mean(m.error_px ** 2)) < 0.4
+
+
+def test_single_streak_position_and_no_detection_on_noise():
+    # one V = 4 star at a known sub-pixel position: found within 0.15 px
+    # (its CRLB is ~0.02 px); a frame of noise alone gives no detection
+    sensor = Sensor()
+    w = np.radians([1.5, 2.6, 0.0])
+    ctx = FrameContext.from_rate(sensor, omega_rad_s=w, exposure_s=0.05)
+    sc = Scene.from_pixels([400.3], [600.7], sensor=sensor, exposure_s=0.05, vmag=[4.0],
+                           motion=AngularMotion.constant(w))
+    fr = render(sc, sensor, rng=11)  # fixed seed
+    det = detect_streaks(fr.pixels, ctx)
+    assert len(det) == 1
+    assert math.hypot(det["x"][0] - fr.truth["X"][0], det["y"][0] - fr.truth["Y"][0]) < 0.15
+    empty = Scene.from_pixels([400.3], [600.7], sensor=sensor, exposure_s=0.05,
+                              flux_e_per_s=[0.0], motion=AngularMotion.constant(w))
+    assert len(detect_streaks(render(empty, sensor, rng=12).pixels, ctx)) == 0
