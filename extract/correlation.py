@@ -42,7 +42,7 @@ from extract.detections import (
     FLAG_EDGE,
     FLAG_REJECTED,
     FLAG_SATURATED,
-    empty_detections,
+    start_batch,
 )
 from extract.template import complex_template, simple_template, static_template
 from sim.errors import StarsmearError
@@ -138,12 +138,8 @@ class _CorrelationExtractor:
 
     def extract(self, windows: np.ndarray, origins: np.ndarray, ctx: FrameContext) -> np.ndarray:
         """Centroids of the windows (see :mod:`extract.registry` for the arguments)."""
-        windows = np.asarray(windows)
-        if windows.ndim != 3:
-            raise StarsmearError("windows must be an (n, N, N) array")
-        origins = np.asarray(origins).reshape(-1, 2)
+        windows, origins, out = start_batch(windows, origins)
         n = windows.shape[0]
-        out = empty_detections(n)
         if n == 0:
             return out
         blur = ctx.blur_for(n)

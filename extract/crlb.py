@@ -41,8 +41,8 @@ import logging
 import math
 
 import numpy as np
-from scipy.special import ndtr
 
+from extract.model import smeared_model
 from sim.errors import StarsmearError
 from sim.sensor import Sensor
 
@@ -51,7 +51,6 @@ __all__ = ["CRLB_DTYPE", "pixelated_streak", "fisher_information", "position_crl
 
 log = logging.getLogger(__name__)
 
-_INV_SQRT2PI = 1.0 / math.sqrt(2.0 * math.pi)
 
 #: One row per star.  sigma_* are 1-sigma bounds: px for positions, e- for
 #: flux and background; rho_xy is the bound's x-y correlation coefficient.
@@ -60,15 +59,6 @@ CRLB_DTYPE = np.dtype([
     ("sigma_along_px", "f8"), ("sigma_across_px", "f8"),
     ("sigma_flux_e", "f8"), ("sigma_bkg_e", "f8"), ("rho_xy", "f8"),
 ])
-
-
-def _edges(c: np.ndarray, off: np.ndarray, npx: int, s: float):
-    """Pixel integrals g (n, K, npx) of a unit 1-D Gaussian and d g / d c."""
-    e = np.arange(npx + 1, dtype=float) - 0.5
-    u = (e[None, None, :] - c[:, None, None] - off[:, :, None]) / s
-    cdf = ndtr(u)
-    pdf = _INV_SQRT2PI * np.exp(-0.5 * u * u)
-    return cdf[..., 1:] - cdf[..., :-1], -(pdf[..., 1:] - pdf[..., :-1]) / s
 
 
 def pixelated_streak(cx, cy, blur_px, *, shape: tuple[int, int], sigma_px: float,
@@ -93,22 +83,7 @@ def pixelated_streak(cx, cy, blur_px, *, shape: tuple[int, int], sigma_px: float
     P, dP_dcx, dP_dcy : (n, Ny, Nx) arrays
         Fraction of the flux in each pixel, and its derivatives (1 / px).
     """
-    cx = np.atleast_1d(np.asarray(cx, dtype=float))
-    cy = np.atleast_1d(np.asarray(cy, dtype=float))
-    n = len(cx)
-    b = np.broadcast_to(np.asarray(blur_px, dtype=float), (n, 2))
-    if not sigma_px > 0 or not substep_px > 0:
-        raise StarsmearError("sigma_px and substep_px must be positive")
-    L = float(np.max(np.hypot(b[:, 0], b[:, 1]), initial=0.0))
-    K = max(1, int(math.ceil(L / substep_px)))
-    t = (np.arange(K) + 0.5) / K - 0.5
-    gx, dgx = _edges(cx, b[:, 0:1] * t[None, :], shape[1], sigma_px)
-    gy, dgy = _edges(cy, b[:, 1:2] * t[None, :], shape[0], sigma_px)
-    gyT = np.swapaxes(gy, 1, 2)
-    P = gyT @ gx / K
-    Px = gyT @ dgx / K
-    Py = np.swapaxes(dgy, 1, 2) @ gx / K
-    return P, Px, Py
+    return smeared_model(cx, cy, blur_px, shape=shape, sigma_px=sigma_px, substep_px=substep_px)
 
 
 def fisher_information(flux_e, background_e, cx, cy, blur_px, *, shape: tuple[int, int],

@@ -28,7 +28,9 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = [
+from sim.errors import StarsmearError
+
+__all__ = ["start_batch",
     "DETECTION_DTYPE",
     "FLAG_NOTHING",
     "FLAG_REJECTED",
@@ -73,6 +75,17 @@ FLAG_NAMES = {
     "edge": FLAG_EDGE,
     "fit_failed": FLAG_FIT_FAILED,
 }
+
+
+def start_batch(windows, origins) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validate an extractor's input: (windows (n, N, N), origins (n, 2), empty result (n,))."""
+    windows = np.asarray(windows)
+    if windows.ndim != 3:
+        raise StarsmearError("windows must be an (n, N, N) array")
+    origins = np.asarray(origins).reshape(-1, 2)
+    if len(origins) != len(windows):
+        raise StarsmearError(f"{len(origins)} origins for {len(windows)} windows")
+    return windows, origins, empty_detections(len(windows))
 
 
 def empty_detections(n: int) -> np.ndarray:

@@ -36,7 +36,7 @@ from extract.detections import (
     FLAG_EDGE,
     FLAG_REJECTED,
     FLAG_SATURATED,
-    empty_detections,
+    start_batch,
 )
 from extract.template import smeared_gaussian
 from extract.traditional import robust_background
@@ -100,12 +100,8 @@ class StreakExtractor:
 
     def extract(self, windows: np.ndarray, origins: np.ndarray, ctx: FrameContext) -> np.ndarray:
         """Centroids of the windows (see :mod:`extract.registry` for the arguments)."""
-        windows = np.asarray(windows)
-        if windows.ndim != 3:
-            raise StarsmearError("windows must be an (n, N, N) array")
-        origins = np.asarray(origins).reshape(-1, 2)
+        windows, origins, out = start_batch(windows, origins)
         n, N, Nx = windows.shape
-        out = empty_detections(n)
         if n == 0:
             return out
         cfg = self.config

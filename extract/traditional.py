@@ -24,7 +24,7 @@ from extract.detections import (
     FLAG_MULTIPLE,
     FLAG_NOTHING,
     FLAG_SATURATED,
-    empty_detections,
+    start_batch,
 )
 from sim.errors import StarsmearError
 
@@ -80,12 +80,8 @@ class TraditionalExtractor:
 
     def extract(self, windows: np.ndarray, origins: np.ndarray, ctx: FrameContext) -> np.ndarray:
         """Centroids of the windows (see :mod:`extract.registry` for the arguments)."""
-        windows = np.asarray(windows)
-        if windows.ndim != 3:
-            raise StarsmearError("windows must be an (n, N, N) array")
-        origins = np.asarray(origins).reshape(-1, 2)
+        windows, origins, out = start_batch(windows, origins)
         n, N, Nx = windows.shape
-        out = empty_detections(n)
         if n == 0:
             return out
         f = windows.astype(np.float64)

@@ -156,7 +156,7 @@ def test_mlfit_approaches_cramer_rao():
     # 1 deg/s (4.3 px streak), 30,000 e-: the rms error of mlfit per axis is
     # within 30 % of the CRB computed from the Fisher information of the
     # same model at the truth (Gaussian approximation of Poisson + read noise).
-    from extract.mlfit import smeared_model
+    from extract.model import smeared_model
     sensor = Sensor()
     b = blur_from_rate(sensor, 1, 30.0, T_EXP)
     n = 300
