@@ -2,6 +2,9 @@
 
 Run: ``python experiments/bench_render.py [--repeat 15]`` (one core: set OMP_NUM_THREADS=1).
 Scene: RA 80, Dec 30 (Taurus/Auriga), 3 deg/s about x, 50 ms, all catalog stars, all noise on.
+Prints medians, their ratio to the targets (full frame <= 20 ms, windows <= 1 ms), and the
+stages of a frame: star spots, accumulation, noise (with numpy's own normal and Poisson
+generators on 1024^2 for reference).
 """
 
 from __future__ import annotations
@@ -23,10 +26,13 @@ def _median_ms(fn, repeat):
 
 
 def main() -> None:
+    from sim.adc import quantize
     from sim.attitude import AngularMotion
-    from sim.render import render
+    from sim.noise import DetectorEffects, expected_charge, shot_and_read, standard_normal
+    from sim.render import render, star_signal
     from sim.scene import Scene
     from sim.sensor import Sensor
+    from sim.smear import accumulate
     from sim.windows import render_windows
 
     ap = argparse.ArgumentParser()
@@ -44,11 +50,34 @@ def main() -> None:
     ideal = _median_ms(lambda: render(sc, s, ideal=True), a.repeat)
     win = _median_ms(lambda: render_windows(sc, s, centres, a.window_px, rng=next(seeds)),
                      a.repeat)
+    # stages of the full frame
+    sig = star_signal(sc, s)
+    img = accumulate(sig.patches, sig.x0, sig.y0, width=s.width_px, height=s.height_px)
+    eff = DetectorEffects()
+    lam = expected_charge(img, s, exposure_s=sc.exposure_s, effects=eff)
+    gen = np.random.default_rng(0)
+    stages = {
+        "star spots (paths, profiles, truth)": lambda: star_signal(sc, s),
+        "accumulate boxes into the frame": lambda: accumulate(
+            sig.patches, sig.x0, sig.y0, width=s.width_px, height=s.height_px),
+        "expected charge": lambda: expected_charge(img, s, exposure_s=sc.exposure_s,
+                                                   effects=eff),
+        "shot + read noise": lambda: shot_and_read(lam, s, effects=eff, rng=gen),
+        "ADC": lambda: quantize(lam, s),
+        "  Box-Muller normals, 1024^2": lambda: standard_normal(gen, lam.shape),
+        "  (numpy standard_normal float32, 1024^2)": lambda: gen.standard_normal(
+            lam.shape, dtype=np.float32),
+        "  (numpy poisson, 1024^2)": lambda: gen.poisson(lam),
+    }
     print(f"stars in scene: {len(sc.stars)}, on detector: {len(fr.truth)}, guide: {len(g)}")
-    print(f"full frame, all noise on: median {full:.1f} ms")
+    print(f"full frame, all noise on: median {full:.1f} ms ({full / 20.0:.2f} x the 20 ms target)")
     print(f"full frame, ideal:        median {ideal:.1f} ms")
-    print(f"{len(g)} windows of {a.window_px}^2 px: median {win:.2f} ms per frame")
-
+    print(f"{len(g)} windows of {a.window_px}^2 px: median {win:.2f} ms per frame "
+          f"({win / 1.0:.2f} x the 1 ms target)")
+    print("stages of the full frame (medians):")
+    for name, fn in stages.items():
+        ms = _median_ms(fn, a.repeat)
+        print(f"  {name:44s} {ms:6.2f} ms ({ms / full:5.1%} of the frame)")
 
 if __name__ == "__main__":
     main()

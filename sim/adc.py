@@ -26,11 +26,19 @@ def quantize(charge_e: np.ndarray, sensor: Sensor, *, full_well: bool = True) ->
         Clip the charge at the full well before conversion.
     """
     e = np.asarray(charge_e, dtype=np.float32)
-    if full_well:
-        e = np.minimum(e, np.float32(sensor.full_well_e))
-    dn = e * np.float32(1.0 / sensor.adc_gain_e_per_dn)
+    scale = np.float32(1.0 / sensor.adc_gain_e_per_dn)
+    bias = np.float32(sensor.adc_bias_dn)
+    dn = e * scale
     if sensor.adc_bias_dn:
-        dn += np.float32(sensor.adc_bias_dn)
+        dn += bias
     np.floor(dn, out=dn)
-    np.clip(dn, 0, sensor.max_dn, out=dn)
+    top = float(sensor.max_dn)
+    if full_well:
+        # floor(min(e, Q) g^-1 + b) = min(floor(e g^-1 + b), floor(Q g^-1 + b)): float32
+        # multiplication, addition and floor are monotone, so clipping after is exact
+        q = np.float32(sensor.full_well_e) * scale
+        if sensor.adc_bias_dn:
+            q += bias
+        top = min(top, float(np.floor(q)))
+    np.clip(dn, 0, top, out=dn)
     return dn.astype(np.uint16)

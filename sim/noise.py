@@ -41,12 +41,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 from sim.sensor import Sensor
 
 __all__ = ["DetectorEffects", "FixedPatterns", "fixed_patterns", "dark_map", "expected_charge",
-           "shot_and_read", "cosmic_charge", "exact_poisson_range", "COSMIC_E_PER_PX",
-           "COSMIC_MAX_LENGTH_PX"]
+           "shot_and_read", "standard_normal", "cosmic_charge", "exact_poisson_range",
+           "COSMIC_E_PER_PX", "COSMIC_MAX_LENGTH_PX"]
 
 log = logging.getLogger(__name__)
 
@@ -129,7 +130,8 @@ def dark_map(sensor: Sensor, *, dark: bool, dsnu: bool, hot: bool) -> np.ndarray
 
 
 def expected_charge(signal_e: np.ndarray, sensor: Sensor, *, exposure_s: float,
-                    effects: DetectorEffects, rows=None, cols=None) -> np.ndarray:
+                    effects: DetectorEffects, rows=None, cols=None,
+                    origins_xy=None) -> np.ndarray:
     """lambda = (S + B T) G + D T for a full frame or a stack of windows.
 
     Parameters
@@ -138,12 +140,19 @@ def expected_charge(signal_e: np.ndarray, sensor: Sensor, *, exposure_s: float,
         Expected star electrons, (H, W) for a frame, (n, N, N) for windows.
     rows, cols : int arrays broadcastable to ``signal_e``, optional
         Detector coordinates of the elements (for windows); None = full frame.
+    origins_xy : (n, 2) int array, optional
+        Instead of ``rows, cols`` for a (n, N, N) stack: detector pixel (x, y)
+        of each window's [0, 0] (block copies, faster than element indexing).
 
     Returns
     -------
     float32 array of the same shape (a new array).
     """
     def take(a):
+        if origins_xy is not None:
+            ny, nx = signal_e.shape[-2:]
+            blocks = sliding_window_view(a, (ny, nx))
+            return blocks[origins_xy[:, 1], origins_xy[:, 0]]
         return a if rows is None else a[rows, cols]
 
     lam = np.array(signal_e, dtype=np.float32, copy=True)
@@ -192,35 +201,84 @@ def exact_poisson_range(read_noise_e: float, max_skew: float) -> tuple[float, fl
     return root(0.0, peak), root(peak, hi)
 
 
+def standard_normal(rng: np.random.Generator, shape) -> np.ndarray:
+    """Standard normal float32 variates by a vectorised Box-Muller transform.
+
+    ~3x faster than ``Generator.standard_normal(dtype=np.float32)`` (whose
+    ziggurat is a scalar loop): one 64-bit raw word of ``rng``'s bit generator
+    per pair, split into two 32-bit uniforms u1 = (k1 + 1/2) 2^-32 and
+    u2 = k2 2^-32; the pair is sqrt(-2 ln u1) (cos, sin)(2 pi u2), evaluated in
+    float32.  This is the exact normal distribution except that (i) |z| never
+    exceeds sqrt(2 ln 2^33) = 6.76 (the true probability beyond is 1.4e-11 per
+    variate, ~1.5e-5 per 1024^2 frame) and (ii) u1 is rounded to float32 (24
+    bits), which only quantises |z| below ~1e-3.  Deterministic for a given
+    generator state; consumes ceil(n / 2) raw words.  Tested in
+    tests/test_noise.py (moments, quantiles, tail mass, independence).
+    """
+    shape = tuple(np.atleast_1d(shape)) if not isinstance(shape, tuple) else shape
+    n = int(np.prod(shape, dtype=np.int64))
+    h = (n + 1) // 2
+    w = rng.bit_generator.random_raw(h).view(np.uint32)
+    out = np.empty(2 * h, dtype=np.float32)
+    a, r = out[:h], out[h:]
+    r[:] = w[:h]
+    r += np.float32(0.5)
+    r *= np.float32(2.0 ** -32)
+    np.log(r, out=r)
+    r *= np.float32(-2.0)
+    np.sqrt(r, out=r)
+    a[:] = w[h:]
+    a *= np.float32(2 * math.pi * 2.0 ** -32)
+    s = np.sin(a)
+    np.cos(a, out=a)
+    a *= r
+    r *= s
+    return out[:n].reshape(shape)
+
+
 def shot_and_read(lam: np.ndarray, sensor: Sensor, *, effects: DetectorEffects,
                   rng: np.random.Generator, max_skew: float = 0.02) -> np.ndarray:
     """Poisson shot noise plus Gaussian read noise on expected charge ``lam`` (float32).
 
     See the module docstring for the normal approximation and its criterion.
+    One normal variate per pixel (:func:`standard_normal`): it is the whole
+    noise of a normal-path pixel and the read noise of an exact-Poisson pixel.
     """
     lam = np.asarray(lam, dtype=np.float32)
     sr = sensor.read_noise_e if effects.read_noise else 0.0
     if not effects.shot_noise:
         out = lam.copy()
         if sr > 0:
-            out += np.float32(sr) * rng.standard_normal(lam.shape, dtype=np.float32)
+            z = standard_normal(rng, lam.shape)
+            z *= np.float32(sr)
+            out += z
         return out
     lo, hi = exact_poisson_range(float(sr), max_skew)
-    sd = np.sqrt(lam + np.float32(sr * sr))
-    out = rng.standard_normal(lam.shape, dtype=np.float32)
+    exact = None
+    if hi > lo:
+        exact = np.flatnonzero((lam > lo) & (lam < hi) if lo > 0 else lam < hi)
+        if exact.size == lam.size:  # every pixel exact: no normal path at all
+            e = rng.poisson(lam.reshape(-1)).astype(np.float32)
+            if sr > 0:
+                z = standard_normal(rng, lam.size)
+                z *= np.float32(sr)
+                e += z
+            return e.reshape(lam.shape)
+    out = standard_normal(rng, lam.shape)
+    if exact is not None and exact.size and sr > 0:
+        z = out.reshape(-1)[exact]  # a copy: the exact pixels' own variates
+    sd = lam + np.float32(sr * sr)
+    np.sqrt(sd, out=sd)
     out *= sd
     out += lam
     if sr == 0:
         np.rint(out, out=out)
         np.maximum(out, 0.0, out=out)
-    if hi > lo:
-        exact = (lam > lo) & (lam < hi) if lo > 0 else lam < hi
-        idx = np.flatnonzero(exact)
-        if idx.size:
-            e = rng.poisson(lam.reshape(-1)[idx]).astype(np.float32)
-            if sr > 0:
-                e += np.float32(sr) * rng.standard_normal(idx.size, dtype=np.float32)
-            out.reshape(-1)[idx] = e
+    if exact is not None and exact.size:
+        e = rng.poisson(lam.reshape(-1)[exact]).astype(np.float32)
+        if sr > 0:
+            e += np.float32(sr) * z
+        out.reshape(-1)[exact] = e
     return out
 
 

@@ -69,9 +69,12 @@ def star_signal(scene: Scene, sensor: Sensor, *, integrated: bool = True,
     T = scene.exposure_s
     stars = scene.stars
     idx = np.arange(len(stars)) if candidates is None else np.asarray(candidates, dtype=int)
-    rates = (scene.flux_e_per_s if scene.flux_e_per_s is not None
-             else electron_rate(sensor, stars.vmag, stars.teff_k)) if len(stars) else np.zeros(0)
-    rates = np.asarray(rates, dtype=float)[idx]
+    if scene.flux_e_per_s is not None:
+        rates = np.asarray(scene.flux_e_per_s, dtype=float)[idx]
+    elif len(idx):
+        rates = np.asarray(electron_rate(sensor, stars.vmag[idx], stars.teff_k[idx]), dtype=float)
+    else:
+        rates = np.zeros(0)
     u = stars.u_icrs[idx].reshape(-1, 3)
     tr = _row_time_s(sensor)
     R = (sensor.height_px - 1) / 2 * tr

@@ -116,7 +116,9 @@ class Sensor:
     # datasheet figures at 25 C as recalled -- verify against the datasheet (see README note)
     full_well_e: float = 100_000.0  # HAS2 full-well charge ~100 ke- (linear range)
     adc_bits: int = 12  # HAS2 on-chip ADC: 12 bit
-    adc_bias_dn: float = 0.0
+    # black level: keeps the dark sky (~1.5 DN at 24 e-/DN) and its noise clear of the 0 DN
+    # clip, as a star-tracker camera does (an assumption of ours; the paper is silent)
+    adc_bias_dn: float = 100.0
     # HAS2 temporal noise ~75 e- rms and dark signal ~3200 e-/s at 25 C (as recalled) are
     # NOT yet the defaults: the extractor tests are tuned to these values (see report)
     read_noise_e: float = 30.0

@@ -19,18 +19,21 @@ flux is conserved row by row.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 from scipy.special import ndtr
 
 from sim.attitude import AngularMotion, propagate
 from sim.camera import project
 from sim.sensor import Sensor
 
-__all__ = ["Paths", "positions", "sample_paths", "draw_paths", "accumulate", "fast_ndtr", "NSIGMA"]
+__all__ = ["Paths", "positions", "sample_paths", "draw_paths", "accumulate", "fast_ndtr",
+           "profiles", "profile_table", "PHASES", "NSIGMA"]
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +62,8 @@ def positions(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion, sens
     """Pixel positions (n, len(t)) of ICRS unit vectors at times ``t_s``."""
     t_s = np.atleast_1d(np.asarray(t_s, dtype=float))
     Cs = propagate(C_mid, motion, t_s)  # (K, 3, 3)
-    s = np.einsum("kij,nj->nki", Cs, np.asarray(u_icrs, dtype=float))
+    u = np.asarray(u_icrs, dtype=float).reshape(-1, 3)
+    s = (u @ Cs.reshape(-1, 3).T).reshape(len(u), len(t_s), 3)  # s[n, k] = Cs[k] @ u[n]
     return project(sensor, s)
 
 
@@ -121,6 +125,101 @@ def fast_ndtr(z: np.ndarray) -> np.ndarray:
     return _CDF_TAB[i] + f * _CDF_SLOPE[i]
 
 
+#: Sub-pixel phases of the tabulated 1-D profiles (:func:`profile_table`).
+PHASES = 2048
+#: Profiles are tabulated out to this many sigmas (beyond, the weights are < 1e-17).
+_TAB_NSIGMA = 8.5
+#: Boxes wider than this many pixels get their (larger) table built per call, not cached.
+_CACHE_MAX_PX = 512
+
+
+def _table(sigma_px: float, npx: int, integrated: bool, dtype) -> tuple[np.ndarray, np.ndarray]:
+    """Value and slope tables (PHASES + 1, 2 npx - 1); see :func:`profile_table`."""
+    M = PHASES
+    J = int(math.ceil(_TAB_NSIGMA * sigma_px)) + 1
+    o = np.arange(-J, J + 1, dtype=float)
+    ph = np.arange(M + 1, dtype=float) / M
+    d = o[None, :] - ph[:, None]  # pixel centre minus spot centre
+    if integrated:
+        base = ndtr((d + 0.5) / sigma_px) - ndtr((d - 0.5) / sigma_px)
+    else:
+        base = np.exp(-0.5 * (d / sigma_px) ** 2) / (math.sqrt(2 * math.pi) * sigma_px)
+    val = np.zeros((M + 1, 2 * npx - 1))
+    c0 = npx - 1  # column of offset 0
+    lo, hi = max(-J, -c0), min(J, c0)
+    val[:, c0 + lo:c0 + hi + 1] = base[:, J + lo:J + hi + 1]
+    slope = np.zeros_like(val)
+    slope[:-1] = val[1:] - val[:-1]
+    val, slope = val.astype(dtype), slope.astype(dtype)
+    for a in (val, slope):
+        a.setflags(write=False)
+    return val, slope
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_table(sigma_px, npx, integrated, dtype):
+    return _table(sigma_px, npx, integrated, dtype)
+
+
+def profile_table(sigma_px: float, npx: int, *, integrated: bool = True,
+                  dtype=np.float32) -> tuple[np.ndarray, np.ndarray]:
+    """Tabulated 1-D spot profiles for boxes of ``npx`` pixels.
+
+    Row p, column c holds the weight of the pixel at offset ``o = c - (npx - 1)``
+    from a spot at sub-pixel phase p / PHASES: Phi((o + 1/2 - p/M) / sigma) -
+    Phi((o - 1/2 - p/M) / sigma) (``integrated``) or the density at o.  The
+    second table is the forward difference to the next phase (for linear
+    interpolation in the phase).  Read-only; cached for boxes up to 512 px.
+    """
+    key = (float(sigma_px), int(npx), bool(integrated), np.dtype(dtype))
+    if npx > _CACHE_MAX_PX:
+        return _table(*key)
+    return _cached_table(*key)
+
+
+def profiles(d_px: np.ndarray, npx: int, sigma_px: float, *, integrated: bool = True,
+             dtype=np.float32) -> np.ndarray:
+    """1-D Gaussian profiles over the pixels 0 .. npx - 1 of spots at ``d_px``.
+
+    Parameters
+    ----------
+    d_px : (n, K) array
+        Spot centres in box coordinates (pixel centres at 0, 1, ...); every
+        centre must lie in [0, npx - 1].
+    npx : int
+        Box length.
+    sigma_px : float
+    integrated : bool
+        Pixel-integrated weights (normal-CDF differences at the pixel edges) or
+        the density sampled at the pixel centres.
+    dtype : float32 or float64
+        Of the table and the result.
+
+    Returns
+    -------
+    (n, K, npx) array
+        Linear interpolation in the sub-pixel phase of :func:`profile_table`:
+        the error is below PHASES^-2 / 8 max|d^2 w / dx^2| (~3e-8 of a
+        profile's peak for sigma ~ 1 px; tested against direct evaluation in
+        tests/test_render_smear.py).  The interpolation is linear in the phase,
+        so the sum over a box that holds the spot is that of the table rows
+        (1 - 2e-9 for a box of +-6 sigma) to rounding.
+    """
+    val, slope = profile_table(sigma_px, npx, integrated=integrated, dtype=dtype)
+    d = np.asarray(d_px, dtype=float)
+    m = np.floor(d)
+    q = d - m
+    q *= PHASES
+    p = np.minimum(q.astype(np.intp), PHASES - 1)
+    t = q - p
+    start = (npx - 1) - m.astype(np.intp)  # column of pixel 0
+    out = sliding_window_view(val, npx, axis=1)[p, start]
+    s = sliding_window_view(slope, npx, axis=1)[p, start]
+    s *= t.astype(dtype)[..., None]
+    out += s
+    return out
+
+
 def _row_weights(rows: np.ndarray, t_s: np.ndarray, dt_s: float, *, exposure_s: float,
                  row_time_s: float, cy_rows: float) -> np.ndarray:
     """Fraction of the exposure that sub-step k spends inside row y's window.
@@ -133,10 +232,29 @@ def _row_weights(rows: np.ndarray, t_s: np.ndarray, dt_s: float, *, exposure_s: 
     return np.clip(hi - lo, 0.0, None) / exposure_s
 
 
+#: Paths with at most this many sub-steps are evaluated directly (exact normal CDF, float64).
+_DIRECT_MAX_SUBSTEPS = 4
+
+
+def _direct_profiles(d_px: np.ndarray, npx: int, sigma_px: float, integrated: bool):
+    """(n, K, npx) float64 profiles by direct evaluation (scipy ``ndtr`` / ``exp``)."""
+    c = np.arange(npx, dtype=float)[None, None, :] - np.asarray(d_px, dtype=float)[..., None]
+    if integrated:
+        return ndtr((c + 0.5) / sigma_px) - ndtr((c - 0.5) / sigma_px)
+    return np.exp(-0.5 * (c / sigma_px) ** 2) / (math.sqrt(2 * math.pi) * sigma_px)
+
+
 def draw_paths(paths: Paths, flux_e: np.ndarray, sigma_px: float, *, exposure_s: float,
                integrated: bool = True, row_time_s: float = 0.0, cy_rows: float = 0.0,
                nsigma: float = NSIGMA, max_chunk: int = 2_000_000):
     """Draw every star's smeared spot in its own box.
+
+    With more than 4 sub-steps, each sub-step's x and y profiles come from
+    the float32 tables of :func:`profiles` (within ~1e-7 of a profile's
+    peak); static and slow paths (K <= 4) are evaluated directly in float64.
+    The sum over sub-steps of the outer products is one float64 batched
+    matrix product per chunk of stars (float32 accumulation over many
+    sub-steps would add ~4e-7 of the peak).
 
     Returns
     -------
@@ -157,22 +275,16 @@ def draw_paths(paths: Paths, flux_e: np.ndarray, sigma_px: float, *, exposure_s:
     ny = int(np.max(np.ceil(np.max(y, axis=1) + pad).astype(np.int64) - y0)) + 1
     patches = np.empty((n, ny, nx))
     rolling = row_time_s > 0
+    direct = K <= _DIRECT_MAX_SUBSTEPS
     chunk = max(1, max_chunk // (K * (nx + ny + 2) * (2 if rolling else 1)))
-    ix = np.arange(nx + 1 if integrated else nx, dtype=float)
-    iy = np.arange(ny + 1 if integrated else ny, dtype=float)
-    off = -0.5 if integrated else 0.0
     for s in range(0, n, chunk):
         sl = slice(s, min(n, s + chunk))
-        dx = (x0[sl, None, None] + ix[None, None, :] + off - x[sl, :, None]) / sigma_px
-        dy = (y0[sl, None, None] + iy[None, None, :] + off - y[sl, :, None]) / sigma_px
-        if integrated:
-            cx = fast_ndtr(dx)
-            cy = fast_ndtr(dy)
-            gx = cx[:, :, 1:] - cx[:, :, :-1]
-            gy = cy[:, :, 1:] - cy[:, :, :-1]
+        if direct:
+            gx = _direct_profiles(x[sl] - x0[sl, None], nx, sigma_px, integrated)
+            gy = _direct_profiles(y[sl] - y0[sl, None], ny, sigma_px, integrated)
         else:
-            gx = np.exp(-0.5 * dx * dx) / (math.sqrt(2 * math.pi) * sigma_px)
-            gy = np.exp(-0.5 * dy * dy) / (math.sqrt(2 * math.pi) * sigma_px)
+            gx = profiles(x[sl] - x0[sl, None], nx, sigma_px, integrated=integrated)
+            gy = profiles(y[sl] - y0[sl, None], ny, sigma_px, integrated=integrated)
         if rolling:
             rows = y0[sl, None] + np.arange(ny)[None, :]
             gy = gy * _row_weights(rows, paths.t_s, paths.dt_s, exposure_s=exposure_s,
@@ -180,29 +292,29 @@ def draw_paths(paths: Paths, flux_e: np.ndarray, sigma_px: float, *, exposure_s:
             scale = flux[sl]
         else:
             scale = flux[sl] * (paths.dt_s / exposure_s if exposure_s > 0 else 1.0 / K)
-        patches[sl] = np.matmul(gy.transpose(0, 2, 1), gx) * scale[:, None, None]
+        gyt = np.asarray(gy.transpose(0, 2, 1), dtype=np.float64)
+        np.matmul(gyt, np.asarray(gx, dtype=np.float64), out=patches[sl])
+        patches[sl] *= scale[:, None, None]
     return patches, x0, y0
 
 
 def accumulate(patches: np.ndarray, x0: np.ndarray, y0: np.ndarray, *, width: int,
                height: int) -> np.ndarray:
-    """Sum boxes into a (height, width) float64 image, clipping at the edges."""
+    """Sum boxes into a (height, width) float64 image, clipping at the edges.
+
+    One ``bincount`` over all box pixels; pixels off the detector go to an extra
+    row / column that is cut off (the result is a view of a (height + 1,
+    width + 1) array).
+    """
     n, ny, nx = patches.shape
     if n == 0:
         return np.zeros((height, width))
-    inside = (x0 >= 0) & (x0 + nx <= width) & (y0 >= 0) & (y0 + ny <= height)
-    offsets = (np.arange(ny)[:, None] * width + np.arange(nx)[None, :]).reshape(-1)
-    flat_in = ((y0[inside] * width + x0[inside])[:, None] + offsets[None, :]).reshape(-1)
-    idx = [flat_in]
-    w = [patches[inside].reshape(-1)]
-    edge = ~inside
-    if np.any(edge):
-        cols = x0[edge, None] + np.arange(nx)[None, :]
-        rows = y0[edge, None] + np.arange(ny)[None, :]
-        ok = (((rows >= 0) & (rows < height))[:, :, None]
-              & ((cols >= 0) & (cols < width))[:, None, :])
-        flat = rows[:, :, None] * width + cols[:, None, :]
-        idx.append(flat[ok])
-        w.append(patches[edge][ok])
-    img = np.bincount(np.concatenate(idx), weights=np.concatenate(w), minlength=width * height)
-    return img.reshape(height, width)
+    W1 = width + 1
+    rows = y0[:, None] + np.arange(ny)[None, :]
+    cols = x0[:, None] + np.arange(nx)[None, :]
+    rows = np.where((rows >= 0) & (rows < height), rows, height) * W1
+    cols = np.where((cols >= 0) & (cols < width), cols, width)
+    flat = rows[:, :, None] + cols[:, None, :]
+    img = np.bincount(flat.reshape(-1), weights=patches.reshape(-1),
+                      minlength=(height + 1) * W1)
+    return img.reshape(height + 1, W1)[:height, :width]

@@ -97,15 +97,14 @@ def render_windows(scene: Scene, sensor: Sensor, centres_xy, size_px: int, *, rn
                    & (hiy[:, None] >= org[None, :, 1] - 0.5))
         cand = np.flatnonzero(hit.any(axis=1))
     sig = star_signal(scene, sensor, integrated=integrated, candidates=cand)
-    stack = _stamp(sig, org, N)
-    rows = org[:, 1, None, None] + np.arange(N)[None, :, None]
-    cols = org[:, 0, None, None] + np.arange(N)[None, None, :]
+    ovl = _overlaps(sig, org, N) if len(sig.index) and m else None
+    stack = _stamp(sig, org, N, ovl)
     if ideal:
         bg = ((sensor.background_e_per_px_per_s if effects.background else 0.0)
               + (sensor.dark_current_e_per_s if effects.dark_current else 0.0)) * T
         pixels = (stack + bg).astype(np.float32)
     else:
-        lam = expected_charge(stack, sensor, exposure_s=T, effects=effects, rows=rows, cols=cols)
+        lam = expected_charge(stack, sensor, exposure_s=T, effects=effects, origins_xy=org)
         e = shot_and_read(lam, sensor, effects=effects, rng=gen, max_skew=max_skew)
         if effects.cosmic_rays and m:
             cr = cosmic_charge(e.shape, sensor, exposure_s=T, rng=gen)
@@ -113,29 +112,37 @@ def render_windows(scene: Scene, sensor: Sensor, centres_xy, size_px: int, *, rn
                 e += cr
         pixels = quantize(e, sensor, full_well=effects.full_well)
     # truth: the stars whose box meets a window
-    n, ny, nx = sig.patches.shape
-    touch = np.zeros(n, dtype=bool)
-    if n and m:
-        touch = ((sig.x0[:, None] <= org[None, :, 0] + N - 1) & (sig.x0[:, None] + nx > org[None, :, 0])
-                 & (sig.y0[:, None] <= org[None, :, 1] + N - 1)
-                 & (sig.y0[:, None] + ny > org[None, :, 1])).any(axis=1)
+    touch = ovl.any(axis=1) if ovl is not None else np.zeros(len(sig.index), dtype=bool)
     return WindowStack(pixels=pixels, origins_xy=org, index=index, truth=sig.truth[touch])
 
 
-def _stamp(sig, org: np.ndarray, N: int) -> np.ndarray:
-    """Sum the star boxes into the (m, N, N) window stack (float64)."""
+def _overlaps(sig, org: np.ndarray, N: int) -> np.ndarray:
+    """(n, m) bool: star box i meets window w."""
+    n, ny, nx = sig.patches.shape
+    return ((sig.x0[:, None] <= org[None, :, 0] + N - 1) & (sig.x0[:, None] + nx > org[None, :, 0])
+            & (sig.y0[:, None] <= org[None, :, 1] + N - 1)
+            & (sig.y0[:, None] + ny > org[None, :, 1]))
+
+
+def _stamp(sig, org: np.ndarray, N: int, ovl: np.ndarray | None = None) -> np.ndarray:
+    """Sum the star boxes into the (m, N, N) window stack (float64).
+
+    One ``bincount`` over the box pixels of every overlapping (star, window)
+    pair; pixels outside the window go to a dump bin that is cut off.
+    """
     m = len(org)
-    out = np.zeros(m * N * N)
     n, ny, nx = sig.patches.shape
     if n == 0 or m == 0:
-        return out.reshape(m, N, N)
-    # window-local coordinates of every box pixel, per (star, window) pair that overlaps
-    ovl = ((sig.x0[:, None] <= org[None, :, 0] + N - 1) & (sig.x0[:, None] + nx > org[None, :, 0])
-           & (sig.y0[:, None] <= org[None, :, 1] + N - 1) & (sig.y0[:, None] + ny > org[None, :, 1]))
+        return np.zeros((m, N, N))
+    if ovl is None:
+        ovl = _overlaps(sig, org, N)
     si, wi = np.nonzero(ovl)
+    dump = m * N * N
     lx = sig.x0[si, None] - org[wi, 0, None] + np.arange(nx)[None, :]  # (p, nx)
     ly = sig.y0[si, None] - org[wi, 1, None] + np.arange(ny)[None, :]  # (p, ny)
-    ok = ((ly >= 0) & (ly < N))[:, :, None] & ((lx >= 0) & (lx < N))[:, None, :]
-    flat = (wi[:, None, None] * N + ly[:, :, None]) * N + lx[:, None, :]
-    out += np.bincount(flat[ok], weights=sig.patches[si][ok], minlength=m * N * N)
-    return out.reshape(m, N, N)
+    ry = np.where((ly >= 0) & (ly < N), (wi[:, None] * N + ly) * N, dump)
+    rx = np.where((lx >= 0) & (lx < N), lx, dump)
+    flat = np.minimum(ry[:, :, None] + rx[:, None, :], dump)
+    out = np.bincount(flat.reshape(-1), weights=sig.patches[si].reshape(-1),
+                      minlength=dump + 1)
+    return out[:dump].reshape(m, N, N)

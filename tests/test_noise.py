@@ -74,12 +74,14 @@ def test_prnu_and_dsnu_fixed_patterns():
     b = render(sc, s_bg, rng=99, effects=eff).pixels
     assert np.array_equal(a, b)  # same sensor, same pattern in every frame
     g = s_bg.adc_gain_e_per_dn
-    np.testing.assert_array_equal(a, np.floor(np.float32(1000.0) * fixed_patterns(s_bg).gain
-                                              * np.float32(1 / g)).astype(np.uint16))
+    dn = np.float32(1000.0) * fixed_patterns(s_bg).gain * np.float32(1 / g)
+    if s_bg.adc_bias_dn:
+        dn += np.float32(s_bg.adc_bias_dn)
+    np.testing.assert_array_equal(a, np.floor(dn).astype(np.uint16))
 
 
 def test_adc_eq3():
-    s = Sensor(full_well_e=4096.0 * 10, adc_bits=12)  # gain 10 e-/DN
+    s = Sensor(full_well_e=4096.0 * 10, adc_bits=12, adc_bias_dn=0.0)  # gain 10 e-/DN
     dn = quantize(np.array([-5.0, 0.0, 9.99, 10.0, 25.0, 5e4]), s)
     np.testing.assert_array_equal(dn, [0, 0, 0, 1, 2, 4095])
     assert dn.dtype == np.uint16
@@ -88,7 +90,7 @@ def test_adc_eq3():
 
 
 def test_cosmic_rays_appear_at_the_rate():
-    s = dataclasses.replace(Sensor(), cosmic_rate_per_cm2_s=2000.0)
+    s = dataclasses.replace(Sensor(), cosmic_rate_per_cm2_s=2000.0, adc_bias_dn=0.0)
     sc = Scene.from_pixels([], [], sensor=s, exposure_s=0.05)
     eff = dataclasses.replace(DetectorEffects.none(), cosmic_rays=True)
     fr = render(sc, s, rng=4, ideal=False, effects=eff)  # seed 4: any fixed seed
@@ -119,3 +121,68 @@ def test_windows_equal_crops_of_the_full_frame():
     wn = render_windows(sc, s, centres, 21, rng=0, effects=eff)
     for k, (ox, oy) in enumerate(wn.origins_xy):
         np.testing.assert_array_equal(wn.pixels[k], fr[oy:oy + 21, ox:ox + 21])
+
+
+def test_box_muller_normals():
+    from scipy import stats
+
+    from sim.noise import standard_normal
+    rng = np.random.default_rng(9)  # seed 9: any fixed seed; tolerances are ~5 sigma
+    n = 2_000_001  # odd: the last pair is cut
+    z = standard_normal(rng, n).astype(float)
+    assert z.shape == (n,) and np.all(np.isfinite(z))
+    assert abs(z.mean()) < 5 / math.sqrt(n)
+    assert z.var() == pytest.approx(1.0, abs=5 * math.sqrt(2 / n))
+    assert abs(stats.skew(z)) < 5 * math.sqrt(6 / n)
+    assert abs(stats.kurtosis(z)) < 5 * math.sqrt(24 / n)
+    assert stats.kstest(z, "norm").pvalue > 1e-4
+    for q in (1e-4, 0.01, 0.1, 0.5, 0.9, 0.99, 1 - 1e-4):  # quantile by quantile
+        p = np.mean(z < stats.norm.ppf(q))
+        assert p == pytest.approx(q, abs=5 * math.sqrt(q * (1 - q) / n))
+    assert np.abs(z).max() <= math.sqrt(2 * 33 * math.log(2)) + 1e-5  # the documented bound
+    # tail mass beyond 4 sigma (p = 6.3e-5): the transform is exact out there too
+    p4 = 2 * stats.norm.sf(4.0)
+    assert np.mean(np.abs(z) > 4) == pytest.approx(p4, abs=5 * math.sqrt(p4 / n))
+    # the two halves of each pair (cos, sin) are uncorrelated, as are neighbours
+    h = (n + 1) // 2
+    assert abs(np.corrcoef(z[:h - 1], z[h:2 * h - 1])[0, 1]) < 5 / math.sqrt(h)
+    assert abs(np.corrcoef(z[:-1], z[1:])[0, 1]) < 5 / math.sqrt(n)
+    # deterministic; shapes
+    a = standard_normal(np.random.default_rng(1), (3, 5))
+    b = standard_normal(np.random.default_rng(1), (3, 5))
+    assert a.shape == (3, 5) and a.dtype == np.float32 and a.tobytes() == b.tobytes()
+
+
+def test_exact_poisson_plus_read_noise_keeps_the_third_cumulant():
+    # lam = 4, sigma_r = 2: skew 4 / 8^1.5 = 0.18 > 0.02, so the pixels are exact Poisson + N(0, 4)
+    s = dataclasses.replace(Sensor(), read_noise_e=2.0)
+    lo, hi = exact_poisson_range(2.0, 0.02)
+    assert lo < 4.0 < hi
+    lam = np.full(N, 4.0, np.float32)
+    lam[::2] = 5000.0  # half the pixels on the normal path (skew 7e-5)
+    e = shot_and_read(lam, s, effects=ON, rng=np.random.default_rng(10)).astype(float)
+    ex, nm = e[1::2], e[::2]
+    n = ex.size
+    assert ex.mean() == pytest.approx(4.0, abs=5 * math.sqrt(8 / n))
+    assert ex.var() == pytest.approx(8.0, rel=5 * math.sqrt(2 / n))
+    k3 = np.mean((ex - ex.mean()) ** 3)  # Poisson's third cumulant is lam; the normal's is 0
+    assert k3 == pytest.approx(4.0, abs=0.35)
+    assert nm.mean() == pytest.approx(5000.0, abs=5 * math.sqrt(5004 / n))
+    assert nm.var() == pytest.approx(5004.0, rel=5 * math.sqrt(2 / n))
+    assert abs(np.corrcoef(ex, nm)[0, 1]) < 5 / math.sqrt(n)
+
+
+def test_quantize_equals_clip_then_convert():
+    rng = np.random.default_rng(12)  # seed 12: arbitrary charges around the full well
+    for bias in (0.0, 100.0, 7.5):
+        s = dataclasses.replace(Sensor(), adc_bias_dn=bias)
+        e = np.concatenate([rng.uniform(-200, 1.2 * s.full_well_e, 100_000),
+                            np.float32(s.full_well_e) + np.array([-1, 0, 1], np.float32)])
+        e = e.astype(np.float32)
+        for fw in (True, False):
+            c = np.minimum(e, np.float32(s.full_well_e)) if fw else e
+            dn = c * np.float32(1.0 / s.adc_gain_e_per_dn)
+            if bias:
+                dn += np.float32(bias)
+            ref = np.clip(np.floor(dn), 0, s.max_dn).astype(np.uint16)
+            np.testing.assert_array_equal(quantize(e, s, full_well=fw), ref)

@@ -44,8 +44,9 @@ def test_same_results_with_one_and_two_workers(tmp_path, run_cli):
 
 
 def test_resume_after_sigkill_matches_uninterrupted(tmp_path):
-    args = ["sweep", "--rates", "1,2,3", "--exposures-ms", "50", "--methods", "simple",
-            "--frames", "12", "--seed", "1", "--chunk-frames", "1", "--workers", "1", "--no-progress"]
+    # enough work (90 one-frame tasks of the two slowest methods) that the kill lands mid-sweep
+    args = ["sweep", "--rates", "1,2,3", "--exposures-ms", "50", "--methods", "streak,mlfit",
+            "--frames", "30", "--seed", "1", "--chunk-frames", "1", "--workers", "1", "--no-progress"]
     ref = tmp_path / "ref.csv"
     assert _cli(*args, "-o", ref).returncode == 0
     out = tmp_path / "run.csv"
@@ -60,11 +61,11 @@ def test_resume_after_sigkill_matches_uninterrupted(tmp_path):
     os.killpg(p.pid, signal.SIGKILL)
     p.wait()
     done = len(list(parts.glob("c*.json")))
-    assert 5 <= done < 36 and not out.exists(), "the kill must land mid-sweep"
+    assert 5 <= done < 90 and not out.exists(), "the kill must land mid-sweep"
     r = _cli(*args, "--resume", "-o", out)
     assert r.returncode == 0, r.stderr
     assert _rows(out) == _rows(ref)
-    assert len(list(parts.glob("c*.json"))) == 36
+    assert len(list(parts.glob("c*.json"))) == 90
     assert not list(parts.glob(".*.tmp"))  # no half-written part survives
 
 

@@ -1,0 +1,127 @@
+"""The tabulated spot profiles and batched drawing against direct normal-CDF evaluation."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy.special import ndtr
+
+from sim.attitude import AngularMotion
+from sim.render import render
+from sim.scene import Scene
+from sim.sensor import Sensor
+from sim.smear import NSIGMA, Paths, accumulate, draw_paths, profiles, sample_paths
+
+SIGMA = Sensor().psf_sigma_px
+
+
+def direct_profiles(d, npx, sigma, integrated):
+    c = np.arange(npx, dtype=float)[None, None, :] - np.asarray(d, float)[..., None]
+    if integrated:
+        return ndtr((c + 0.5) / sigma) - ndtr((c - 0.5) / sigma)
+    return np.exp(-0.5 * (c / sigma) ** 2) / (math.sqrt(2 * math.pi) * sigma)
+
+
+def direct_draw(paths, flux, sigma, exposure_s, integrated=True, row_time_s=0.0, cy=0.0):
+    """The pre-table algorithm with exact scipy ndtr: per star, per sub-step, in float64."""
+    x, y = paths.x_px, paths.y_px
+    n, K = x.shape
+    pad = NSIGMA * sigma
+    x0 = np.floor(x.min(1) - pad).astype(int)
+    y0 = np.floor(y.min(1) - pad).astype(int)
+    nx = int(np.max(np.ceil(x.max(1) + pad).astype(int) - x0)) + 1
+    ny = int(np.max(np.ceil(y.max(1) + pad).astype(int) - y0)) + 1
+    out = np.empty((n, ny, nx))
+    for i in range(n):
+        gx = direct_profiles(x[i] - x0[i], nx, sigma, integrated)[0]
+        gy = direct_profiles(y[i] - y0[i], ny, sigma, integrated)[0]
+        if row_time_s > 0:
+            t_row = (y0[i] + np.arange(ny) - cy) * row_time_s
+            lo = np.maximum(paths.t_s[:, None] - paths.dt_s / 2, t_row[None, :] - exposure_s / 2)
+            hi = np.minimum(paths.t_s[:, None] + paths.dt_s / 2, t_row[None, :] + exposure_s / 2)
+            gy = gy * np.clip(hi - lo, 0, None) / exposure_s
+            w = flux[i]
+        else:
+            w = flux[i] * paths.dt_s / exposure_s
+        out[i] = w * gy.T @ gx
+    return out, x0, y0
+
+
+@pytest.mark.parametrize("integrated", [True, False])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_profiles_match_direct_evaluation(integrated, dtype):
+    rng = np.random.default_rng(5)  # seed 5: arbitrary sub-pixel phases
+    npx = 23
+    d = rng.uniform(NSIGMA * SIGMA, npx - 1 - NSIGMA * SIGMA, (40, 50))
+    d[0, :4] = [6.0, 6.5, 7.0 - 1e-12, 6.0 + 1e-9]  # phase 0, 1/2, just below 1
+    got = profiles(d, npx, SIGMA, integrated=integrated, dtype=dtype)
+    ref = direct_profiles(d, npx, SIGMA, integrated)
+    assert got.dtype == dtype and got.shape == ref.shape
+    peak = ref.max()
+    tol = 2e-7 if dtype == np.float32 else 5e-8  # float32 rounding; phase interpolation
+    assert np.abs(got - ref).max() < tol * peak
+    if integrated:  # a box of +-6 sigma holds 1 - 2 Phi(-6) of each profile
+        np.testing.assert_allclose(got.sum(-1, dtype=float), 1.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("rate_deg,row_us", [([3.0, 0.0, 0.0], 0.0), ([2.0, -3.0, 6.0], 0.0),
+                                             ([3.0, 1.0, 0.0], 20.0), ([0.0, 0.0, 0.0], 0.0)])
+def test_draw_paths_within_1e6_of_each_peak_of_direct_evaluation(rate_deg, row_us):
+    s = dataclasses.replace(Sensor(), row_readout_us=row_us)
+    rng = np.random.default_rng(6)  # seed 6: arbitrary star layout and fluxes
+    n = 60
+    x, y = rng.uniform(20, 1000, n), rng.uniform(20, 1000, n)
+    f = 10 ** rng.uniform(1, 6, n)
+    sc = Scene.from_pixels(x, y, sensor=s, exposure_s=0.05, flux_e_per_s=f,
+                           motion=AngularMotion.constant(np.radians(rate_deg)))
+    tr = row_us * 1e-6
+    R = (s.height_px - 1) / 2 * tr
+    p = sample_paths(sc.stars.u_icrs, sc.attitude, sc.motion, s, t_lo_s=-0.025 - R,
+                     t_hi_s=0.025 + R)
+    flux = f * 0.05
+    for integrated in (True, False):
+        got, gx0, gy0 = draw_paths(p, flux, s.psf_sigma_px, exposure_s=0.05, row_time_s=tr,
+                                   cy_rows=s.cy_px, integrated=integrated)
+        ref, rx0, ry0 = direct_draw(p, flux, s.psf_sigma_px, 0.05, integrated, tr, s.cy_px)
+        np.testing.assert_array_equal(gx0, rx0)
+        np.testing.assert_array_equal(gy0, ry0)
+        peak = ref.max(axis=(1, 2))
+        assert np.all(np.abs(got - ref).max(axis=(1, 2)) <= 1e-6 * peak)
+        if integrated and row_us == 0:
+            np.testing.assert_allclose(got.sum((1, 2)), flux, rtol=1e-6)
+
+
+def test_float32_tables_only_with_many_substeps():
+    # static and slow paths are evaluated directly: a static spot is exact to rounding
+    p = Paths(t_s=np.zeros(1), dt_s=1.0, x_px=np.array([[512.3]]), y_px=np.array([[40.77]]))
+    got, x0, y0 = draw_paths(p, np.array([1e4]), SIGMA, exposure_s=1.0)
+    ref, _, _ = direct_draw(p, np.array([1e4]), SIGMA, 1.0)
+    assert np.abs(got - ref).max() < 1e-12 * ref.max()
+
+
+def test_accumulate_matches_add_at_with_edge_boxes():
+    rng = np.random.default_rng(7)  # seed 7: arbitrary boxes, some off every edge
+    n, ny, nx, W, H = 300, 9, 7, 64, 48
+    patches = rng.random((n, ny, nx))
+    x0 = rng.integers(-nx - 2, W + 2, n)
+    y0 = rng.integers(-ny - 2, H + 2, n)
+    ref = np.zeros((H, W))
+    for i in range(n):
+        for j in range(ny):
+            for k in range(nx):
+                r, c = y0[i] + j, x0[i] + k
+                if 0 <= r < H and 0 <= c < W:
+                    ref[r, c] += patches[i, j, k]
+    got = accumulate(patches, x0, y0, width=W, height=H)
+    assert got.shape == (H, W)
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+
+
+def test_same_seed_same_bytes():
+    s = Sensor()
+    sc = Scene.from_pointing(np.radians(80.0), np.radians(30.0), sensor=s, exposure_s=0.05,
+                             motion=AngularMotion.constant(np.radians([3.0, 0.0, 0.0])))
+    a, b = render(sc, s, rng=42).pixels, render(sc, s, rng=42).pixels
+    assert a.tobytes() == b.tobytes()
+    assert render(sc, s, rng=43).pixels.tobytes() != a.tobytes()
