@@ -1,7 +1,7 @@
 """The one calibration of the reproduction, re-runnable: Table 5 / simple / 3.1 deg/s / 50 ms.
 
-``python -m experiments.calibrate [--frames 40] [--q 40000,46000,49000,52000,60000]
-[--ppm 0,1700,1800]`` scans the ADC full-scale charge Q (which sets the extraction rate
+``python -m experiments.calibrate [--frames 40] [--q 36000,40000,44000,48000,100000]
+[--ppm 0,1700,1850]`` scans the ADC full-scale charge Q (which sets the extraction rate
 through the paper's false-star test in grey levels) and then the plate-scale residual of the
 scoring camera model (which sets the error floor) on that single cell, prints both scans and
 the values interpolated to the paper's 0.97 and 10.14".  The chosen values live in
@@ -46,8 +46,8 @@ def _interp(x, y, target):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--frames", type=int, default=40)
-    p.add_argument("--q", default="40000,46000,49000,52000,60000")
-    p.add_argument("--ppm", default="0,1700,1800")
+    p.add_argument("--q", default="36000,40000,44000,48000,100000")
+    p.add_argument("--ppm", default="0,1700,1850")
     p.add_argument("--workers", type=int, default=1)
     a = p.parse_args(argv)
     qs = [float(v) for v in a.q.split(",")]

@@ -104,8 +104,9 @@ class Sensor:
     p2: float = 0.0
     # optics and photometry
     psf_rms_radius_um: float = 25.0  # paper, section 3.1
-    # f/1.3 at f = 51.96 mm: a typical star-tracker lens speed (assumption; paper silent)
-    aperture_diameter_mm: float = 40.0
+    # f/1.4 at f = 51.96 mm, the lens speed of a flown 1024^2 x 18 um APS star tracker
+    # (SSTL Rigel-L: 47.7 mm f/1.4, SSTL star-tracker FAQ); the paper gives no aperture
+    aperture_diameter_mm: float = 37.1
     # multi-element AR-coated refractive optics + baffle window (typical value, assumption)
     optics_transmission: float = 0.75
     # HAS2 QE x fill factor (sim.photometry: curve shape from the datasheet figure,
