@@ -69,12 +69,7 @@ def star_signal(scene: Scene, sensor: Sensor, *, integrated: bool = True,
     T = scene.exposure_s
     stars = scene.stars
     idx = np.arange(len(stars)) if candidates is None else np.asarray(candidates, dtype=int)
-    if scene.flux_e_per_s is not None:
-        rates = np.asarray(scene.flux_e_per_s, dtype=float)[idx]
-    elif len(idx):
-        rates = np.asarray(electron_rate(sensor, stars.vmag[idx], stars.teff_k[idx]), dtype=float)
-    else:
-        rates = np.zeros(0)
+    rates = star_rates(scene, sensor, idx)
     u = stars.u_icrs[idx].reshape(-1, 3)
     tr = _row_time_s(sensor)
     R = (sensor.height_px - 1) / 2 * tr
@@ -88,6 +83,16 @@ def star_signal(scene: Scene, sensor: Sensor, *, integrated: bool = True,
     flux = rates * T
     patches, x0, y0 = draw_paths(paths, flux, sensor.psf_sigma_px, exposure_s=T,
                                  integrated=integrated, row_time_s=tr, cy_rows=sensor.cy_px)
+    peak = on_detector_peak(patches, x0, y0, sensor)
+    touch = peak > 0
+    sel = np.flatnonzero(touch)
+    truth = _truth(scene, sensor, idx[sel], u[sel], flux[sel], peak[sel])
+    return StarSignal(index=idx[sel], patches=patches[sel], x0=x0[sel], y0=y0[sel], truth=truth)
+
+
+def on_detector_peak(patches: np.ndarray, x0: np.ndarray, y0: np.ndarray,
+                     sensor: Sensor) -> np.ndarray:
+    """Brightest on-detector pixel (n,) of each box (0 for a box off the detector)."""
     W, H = sensor.width_px, sensor.height_px
     n, ny, nx = patches.shape
     peak = patches.max(axis=(1, 2)) if n else np.zeros(0)
@@ -97,10 +102,17 @@ def star_signal(scene: Scene, sensor: Sensor, *, integrated: bool = True,
         rows = y0[edge, None] + np.arange(ny)[None, :]
         ok = (((rows >= 0) & (rows < H))[:, :, None] & ((cols >= 0) & (cols < W))[:, None, :])
         peak[edge] = np.where(ok, patches[edge], 0.0).max(axis=(1, 2))
-    touch = peak > 0
-    sel = np.flatnonzero(touch)
-    truth = _truth(scene, sensor, idx[sel], u[sel], flux[sel], peak[sel])
-    return StarSignal(index=idx[sel], patches=patches[sel], x0=x0[sel], y0=y0[sel], truth=truth)
+    return peak
+
+
+def star_rates(scene: Scene, sensor: Sensor, idx: np.ndarray) -> np.ndarray:
+    """Electron rates (e-/s) of the stars ``idx`` of ``scene``."""
+    if scene.flux_e_per_s is not None:
+        return np.asarray(scene.flux_e_per_s, dtype=float)[idx]
+    if len(idx):
+        stars = scene.stars
+        return np.asarray(electron_rate(sensor, stars.vmag[idx], stars.teff_k[idx]), dtype=float)
+    return np.zeros(0)
 
 
 def _truth(scene: Scene, sensor: Sensor, idx, u, flux, peak) -> np.ndarray:

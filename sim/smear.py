@@ -32,8 +32,9 @@ from sim.attitude import AngularMotion, propagate
 from sim.camera import project
 from sim.sensor import Sensor
 
-__all__ = ["Paths", "positions", "sample_paths", "draw_paths", "accumulate", "fast_ndtr",
-           "profiles", "profile_table", "PHASES", "NSIGMA"]
+__all__ = ["Paths", "positions", "sample_paths", "substep_count", "path_substeps", "draw_paths",
+           "accumulate", "fast_ndtr", "profiles", "profile_table", "span_profiles", "PHASES",
+           "NSIGMA"]
 
 log = logging.getLogger(__name__)
 
@@ -67,8 +68,29 @@ def positions(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion, sens
     return project(sensor, s)
 
 
+def substep_count(longest_px: float, sensor: Sensor, *, max_step_px: float | None = None) -> int:
+    """Sub-steps K for a longest path of ``longest_px`` (spacing <= sigma / 4, 5 % margin)."""
+    step = sensor.psf_sigma_px / 4.0 if max_step_px is None else max_step_px
+    return int(min(_MAX_SUBSTEPS, max(1, math.ceil(1.05 * longest_px / step))))
+
+
+def path_substeps(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion, sensor: Sensor,
+                  *, t_lo_s: float, t_hi_s: float, max_step_px: float | None = None) -> int:
+    """K of :func:`sample_paths`: from the longest 33-point polyline of the stars' paths."""
+    u = np.asarray(u_icrs, dtype=float).reshape(-1, 3)
+    if not (t_hi_s > t_lo_s and len(u) and np.any(motion.omega(np.linspace(t_lo_s, t_hi_s, 9)))):
+        return 1
+    tc = np.linspace(t_lo_s, t_hi_s, 33)
+    xc, yc = positions(u, C_mid, motion, sensor, tc)
+    seg = np.hypot(np.diff(xc, axis=1), np.diff(yc, axis=1)).sum(axis=1)
+    seg = seg[np.isfinite(seg)]
+    longest = float(seg.max()) if seg.size else 0.0
+    return substep_count(longest, sensor, max_step_px=max_step_px)
+
+
 def sample_paths(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion, sensor: Sensor,
-                 *, t_lo_s: float, t_hi_s: float, max_step_px: float | None = None) -> Paths:
+                 *, t_lo_s: float, t_hi_s: float, max_step_px: float | None = None,
+                 substeps: int | None = None) -> Paths:
     """Sub-stepped trajectories over [t_lo_s, t_hi_s].
 
     Parameters
@@ -83,18 +105,17 @@ def sample_paths(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion, s
         Time span.
     max_step_px : float, optional
         Largest detector spacing between sub-steps; default sigma / 4.
+    substeps : int, optional
+        K itself (then ``max_step_px`` is not used): the tracking-window path
+        takes the K of the whole frame's stars.
     """
-    step = sensor.psf_sigma_px / 4.0 if max_step_px is None else max_step_px
     span = t_hi_s - t_lo_s
     u = np.asarray(u_icrs, dtype=float).reshape(-1, 3)
-    k = 1
-    if span > 0 and len(u) and np.any(motion.omega(np.linspace(t_lo_s, t_hi_s, 9))):
-        tc = np.linspace(t_lo_s, t_hi_s, 33)
-        xc, yc = positions(u, C_mid, motion, sensor, tc)
-        seg = np.hypot(np.diff(xc, axis=1), np.diff(yc, axis=1)).sum(axis=1)
-        seg = seg[np.isfinite(seg)]
-        longest = float(seg.max()) if seg.size else 0.0
-        k = int(min(_MAX_SUBSTEPS, max(1, math.ceil(1.05 * longest / step))))
+    if substeps is not None:
+        k = int(substeps)
+    else:
+        k = path_substeps(u, C_mid, motion, sensor, t_lo_s=t_lo_s, t_hi_s=t_hi_s,
+                          max_step_px=max_step_px)
     dt = span / k
     t = t_lo_s + (np.arange(k) + 0.5) * dt
     x, y = positions(u, C_mid, motion, sensor, t)
@@ -218,6 +239,78 @@ def profiles(d_px: np.ndarray, npx: int, sigma_px: float, *, integrated: bool = 
     s *= t.astype(dtype)[..., None]
     out += s
     return out
+
+
+#: Widest run of pixels :func:`span_profiles` reads from one table row (longer spans are split).
+_SPAN_BLOCK_PX = 24
+
+
+@functools.lru_cache(maxsize=4)
+def _span_tables(sigma_px: float, w: int, integrated: bool):
+    """Row tables of :func:`span_profiles`: every run of ``w`` columns of :func:`_table`.
+
+    Returns (value, slope, J, S): value / slope (PHASES + 1) * S rows of ``w``
+    float32, row ``p * S + s`` holding the weights of pixel offsets
+    ``s - (J + w) ... s - (J + w) + w - 1`` at phase p / PHASES.  The numbers
+    are those of :func:`profile_table` (same computation, zero beyond J px).
+    About 7 MB each for w = 20 and sigma ~ 1 px (cached: a few sizes per run).
+    """
+    J = int(math.ceil(_TAB_NSIGMA * sigma_px)) + 1
+    val, slope = _table(sigma_px, J + w + 1, integrated, np.dtype(np.float32))
+    out = []
+    for a in (val, slope):
+        rows = np.ascontiguousarray(sliding_window_view(a, w, axis=1)).reshape(-1, w)
+        rows.setflags(write=False)
+        out.append(rows)
+    S = 2 * J + w + 2
+    assert out[0].shape[0] == (PHASES + 1) * S
+    return out[0], out[1], J, S
+
+
+def span_profiles(d_px: np.ndarray, npx: int, sigma_px: float, *,
+                  integrated: bool = True) -> np.ndarray:
+    """1-D profiles over the pixels 0 .. npx - 1 of spots at *any* ``d_px`` (float32).
+
+    The numbers of :func:`profiles` (the same tables, phases and float32
+    interpolation, so bitwise equal where both apply), but the spot may lie
+    anywhere, inside or outside the span: used for the pixels of a tracking
+    window, where a star's centre can be off the window.  One ``take`` of a
+    contiguous table row per spot and run of at most 24 pixels.
+
+    Parameters
+    ----------
+    d_px : (...) array
+        Spot centres in span coordinates (pixel centres at 0, 1, ...), finite.
+    npx : int
+    sigma_px : float
+    integrated : bool
+
+    Returns
+    -------
+    (..., npx) float32 array
+    """
+    d = np.asarray(d_px, dtype=float)
+    nb = -(-npx // _SPAN_BLOCK_PX)
+    w = -(-npx // nb)
+    tv, ts, J, S = _span_tables(float(sigma_px), int(w), bool(integrated))
+    m = np.floor(d)
+    q = d - m
+    q *= PHASES
+    p = np.minimum(q.astype(np.intp), PHASES - 1)
+    t = (q - p).astype(np.float32)
+    # first pixel of block b has offset b w - m from the spot; offsets beyond +-J are zeros
+    s = (J + w) - m.astype(np.intp)
+    if nb > 1:
+        s = s[..., None] + w * np.arange(nb)
+        p, t = p[..., None], t[..., None]
+    np.clip(s, 0, S - 1, out=s)
+    f = (p * S + s).reshape(-1)
+    out = tv.take(f, axis=0)
+    sl = ts.take(f, axis=0)
+    sl *= np.broadcast_to(t, s.shape).reshape(-1, 1)
+    out += sl
+    out = out.reshape(d.shape + (nb * w,))
+    return out if nb * w == npx else out[..., :npx]
 
 
 def _row_weights(rows: np.ndarray, t_s: np.ndarray, dt_s: float, *, exposure_s: float,

@@ -1,0 +1,145 @@
+"""The window-only renderer against crops of the full frame (sim.windows)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.special import ndtr
+
+from sim.attitude import AngularMotion
+from sim.noise import DetectorEffects
+from sim.render import render
+from sim.scene import Scene
+from sim.sensor import Sensor
+from sim.smear import NSIGMA, profiles, span_profiles
+from sim.windows import NEGLIGIBLE_E, render_windows
+
+OFF = DetectorEffects.none()  # ideal + no background: the expected star electrons only
+
+
+def _scene(sensor, *, rate_deg, n=40, seed=3, motion=None, flux=2e5, T=0.05):
+    rng = np.random.default_rng(seed)  # fixed star layout, fluxes over 3 decades
+    x, y = rng.uniform(40, 980, n), rng.uniform(40, 980, n)
+    f = flux * 10 ** rng.uniform(-2, 1, n)
+    motion = motion or AngularMotion.constant(np.radians(rate_deg))
+    return Scene.from_pixels(x, y, sensor=sensor, exposure_s=T, flux_e_per_s=f, motion=motion), x, y
+
+
+def _assert_crops(sc, s, centres, N, integrated=True):
+    full = render(sc, s, ideal=True, effects=OFF, integrated=integrated).pixels.astype(float)
+    w = render_windows(sc, s, centres, N, ideal=True, effects=OFF, integrated=integrated)
+    assert len(w.index) > 0
+    peak = full.max()
+    for k, (ox, oy) in enumerate(w.origins_xy):
+        crop = full[oy:oy + N, ox:ox + N]
+        # 1e-6 of the frame's peak, and of each window's own peak (plus the skipped tails)
+        assert np.abs(w.pixels[k] - crop).max() <= 1e-6 * peak
+        assert np.abs(w.pixels[k] - crop).max() <= 1e-6 * crop.max() + NEGLIGIBLE_E
+    return w, full
+
+
+@pytest.mark.parametrize("rate_deg,row_us,N", [
+    ([3.0, 0.0, 0.0], 0.0, 20),     # the bench case
+    ([2.6, 1.5, 0.0], 0.0, 21),     # the sweeps' case: 30 deg axis
+    ([2.0, -3.0, 6.0], 0.0, 31),    # roll about the boresight; N > 24: profiles in two runs
+    ([3.0, 1.0, 0.0], 20.0, 21),    # rolling shutter
+    ([0.0, 0.0, 0.0], 0.0, 9),      # static: K = 1, direct float64 profiles
+])
+def test_windows_are_crops_of_the_full_frame(rate_deg, row_us, N):
+    s = dataclasses.replace(Sensor(), row_readout_us=row_us)
+    sc, x, y = _scene(s, rate_deg=rate_deg)
+    # windows on the stars, and off-centre ones that catch neighbours' edges and tails
+    centres = np.r_[np.c_[x, y], np.c_[x + 9.0, y - 7.0], [[500.0, 500.0]]]
+    _assert_crops(sc, s, centres, N)
+
+
+def test_point_sampled_and_jittered_windows_are_crops():
+    s = Sensor()
+    jit = AngularMotion(rate_rad_s=np.radians([1.0, 2.0, 0.0]),
+                        jitter_amp_rad=np.radians([0.01, 0.01, 0.0]),
+                        jitter_freq_hz=np.array([40.0, 25.0, 0.0]))
+    sc, x, y = _scene(s, rate_deg=None, motion=jit)
+    _assert_crops(sc, s, np.c_[x, y], 21)
+    sc, x, y = _scene(s, rate_deg=[3.0, 0.0, 0.0])
+    _assert_crops(sc, s, np.c_[x + 3.0, y], 20, integrated=False)
+
+
+def test_window_truth_equals_the_full_frame_truth_of_its_stars():
+    s = Sensor()
+    sc, x, y = _scene(s, rate_deg=[2.6, 1.5, 0.0])
+    fr = render(sc, s, ideal=True)
+    w = render_windows(sc, s, np.c_[x, y][:10], 21, ideal=True)
+    assert callable(w._truth)  # computed on first access only
+    tw = w.truth
+    assert tw is w.truth and len(tw) >= 10
+    by_id = {int(h): i for i, h in enumerate(fr.truth["HIP"])}
+    tf = fr.truth[[by_id[int(h)] for h in tw["HIP"]]]
+    for name in tw.dtype.names:
+        np.testing.assert_allclose(tw[name], tf[name], rtol=1e-6, err_msg=name)
+    pixels, origins, truth = w  # unpacking still gives the truth
+    assert truth is tw
+
+
+def test_negligible_pairs_are_skipped_below_the_bound():
+    # a bright star whose box just meets a window: its spot there is below 1e-3 e- in total
+    s = Sensor()
+    N, sig = 15, s.psf_sigma_px
+    gap = 5.7 * sig  # box edge within the window; the spot centre 5.7 sigma beyond its edge
+    xs = np.array([500.0, 500.0 + (N - 1) / 2 + 0.5 + gap])
+    sc = Scene.from_pixels(xs, [500.0, 500.0], sensor=s, exposure_s=0.05,
+                           flux_e_per_s=np.array([1e4, 1e4]))
+    assert 1e4 * 0.05 * ndtr(-(gap - 0.5) / sig) < NEGLIGIBLE_E  # the documented bound
+    assert gap < NSIGMA * sig  # the star's box does meet the window: it is in the truth
+    w = render_windows(sc, s, [[500.0, 500.0]], N, ideal=True, effects=OFF)
+    full = render(sc, s, ideal=True, effects=OFF).pixels.astype(float)
+    ox, oy = w.origins_xy[0]
+    crop = full[oy:oy + N, ox:ox + N]
+    assert len(w.truth) == 2
+    assert abs(w.pixels[0].sum(dtype=float) - crop.sum()) <= NEGLIGIBLE_E
+    # brighter, the same star is drawn: the window is the crop again, but for the far tail
+    # beyond the star's box (< 3e-9 of its flux per pixel), which the crop sets to 0
+    F = 1e9 * 0.05
+    sc = dataclasses.replace(sc, flux_e_per_s=np.array([1e4, 1e9]))
+    w = render_windows(sc, s, [[500.0, 500.0]], N, ideal=True, effects=OFF)
+    full = render(sc, s, ideal=True, effects=OFF).pixels.astype(float)
+    d = w.pixels[0] - full[oy:oy + N, ox:ox + N]
+    assert 0 < d.sum() and np.abs(d).max() < 3e-9 * F
+
+
+def test_windows_same_seed_same_bytes():
+    s = Sensor()
+    sc = Scene.from_pointing(np.radians(80.0), np.radians(30.0), sensor=s, exposure_s=0.05,
+                             motion=AngularMotion.constant(np.radians([3.0, 0.0, 0.0])))
+    g = render(sc, s, ideal=True).guide
+    c = np.c_[g["X"], g["Y"]]
+    a = render_windows(sc, s, c, 20, rng=7).pixels
+    assert a.tobytes() == render_windows(sc, s, c, 20, rng=7).pixels.tobytes()
+    assert a.tobytes() != render_windows(sc, s, c, 20, rng=8).pixels.tobytes()
+
+
+def test_span_profiles_anywhere_and_bitwise_the_box_profiles():
+    from sim.smear import _direct_profiles
+
+    sig = Sensor().psf_sigma_px
+    rng = np.random.default_rng(11)  # arbitrary spot positions, far inside and outside
+    for npx in (1, 7, 20, 24, 25, 61):
+        d = rng.uniform(-30, npx + 30, (20, 30))
+        for integrated in (True, False):
+            ref = _direct_profiles(d, npx, sig, integrated)
+            got = span_profiles(d, npx, sig, integrated=integrated)
+            assert got.shape == ref.shape and got.dtype == np.float32
+            assert np.abs(got - ref).max() < 2e-7 * ref.max(initial=0.1)
+    d = rng.uniform(NSIGMA * sig, 23 - 1 - NSIGMA * sig, (20, 30))
+    assert np.array_equal(span_profiles(d, 23, sig), profiles(d, 23, sig))
+
+
+def test_chunked_drawing_gives_the_same_windows(monkeypatch):
+    import sim.windows
+
+    s = Sensor()
+    sc, x, y = _scene(s, rate_deg=[2.6, 1.5, 0.0])
+    centres = np.r_[np.c_[x, y], np.c_[x + 9.0, y - 7.0]]
+    a = render_windows(sc, s, centres, 21, ideal=True, effects=OFF).pixels
+    monkeypatch.setattr(sim.windows, "_MAX_VALUES", 1)  # one window's pairs at a time
+    b = render_windows(sc, s, centres, 21, ideal=True, effects=OFF).pixels
+    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
