@@ -179,9 +179,16 @@ def bench_extraction(sensor, *, repeats: int, seed: int) -> tuple[list[tuple], s
 
 
 def bench_fullframe(sensor, *, frames: int, repeats: int, seed: int,
-                    rates=(3.0, 5.0)) -> list[tuple]:
+                    rates=(3.0, 5.0, 10.0)) -> list[tuple]:
+    """Ours vs SEP on the same frames; also ours on a first call at a new rate.
+
+    ``detect_streaks`` caches its filter tables per streak vector; the
+    "cold" row clears that cache before every call (what each frame costs
+    when the rate changes by more than 1/32 px of streak between frames).
+    """
     import sep
 
+    from extract import fullframe
     from extract.context import FrameContext
     from extract.fullframe import detect_streaks, match_truth
     from sim.render import render
@@ -191,7 +198,8 @@ def bench_fullframe(sensor, *, frames: int, repeats: int, seed: int,
     for rate in rates:
         sc = _scene(sensor, rate, T)
         ctx = FrameContext.from_rate(sensor, omega_rad_s=_omega(rate), exposure_s=T)
-        acc = {"ours": [[], [], [], [], []], "sep": [[], [], [], [], []]}
+        acc = {"ours": [[], [], [], [], []], "sep": [[], [], [], [], []],
+               "cold": [[], [], [], [], []]}
         for k in range(frames):
             fr = render(sc, sensor, rng=seed + k)
             img = fr.pixels
@@ -201,7 +209,12 @@ def bench_fullframe(sensor, *, frames: int, repeats: int, seed: int,
                 bk = sep.Background(d)
                 return sep.extract(d - bk, 1.5, err=bk.globalrms)
 
-            for name, fn in (("ours", lambda img=img, ctx=ctx: detect_streaks(img, ctx)), ("sep", run_sep)):
+            def run_cold(img=img, ctx=ctx):
+                fullframe._filters.cache_clear()
+                return detect_streaks(img, ctx)
+
+            for name, fn in (("ours", lambda img=img, ctx=ctx: detect_streaks(img, ctx)),
+                             ("sep", run_sep), ("cold", run_cold)):
                 t = _median_time(fn, repeats)
                 det = fn()
                 m = match_truth(det["x"], det["y"], fr.truth, radius_px=2.0)
@@ -320,12 +333,15 @@ def run_bench(*, quick: bool = False, seed: int = 0, reproduce_frames: int | Non
                "| rms centroid err px |", "|---:|---|---:|---:|---:|---:|---:|"]
         for rate, name, t, r, rec, fa, err in bench_fullframe(
                 sensor, frames=fr, repeats=rep, seed=seed):
-            label = ("ours (extract.fullframe.detect_streaks)" if name == "ours"
-                     else "SEP (Background + extract, 1.5σ)")
+            label = {"ours": "ours (extract.fullframe.detect_streaks)",
+                     "sep": "SEP (Background + extract, 1.5σ)",
+                     "cold": "ours, first frame at a new rate (filter tables built)"}[name]
             md.append(f"| {rate:g} | {label} | {_ms(t)} | {r:.2f} | {rec:.3f} | {fa:.1f} "
                       f"| {err:.3f} |")
         md += ["", "A guide star is found with a detection within 2 px of its mid-exposure "
-               "position; a false detection has no truth star (of any magnitude) within 2 px.", ""]
+               "position; a false detection has no truth star (of any magnitude) within 2 px.  "
+               "Ours and SEP are timed alternately on each frame; × ours is the ratio of "
+               "medians (SEP / ours = the speed-up).", ""]
     if "crlb" in sections:
         rates = (3.0,) if quick else (1.0, 3.0, 5.0, 10.0)
         vmags = (3.0, 5.5) if quick else (2.0, 3.0, 4.0, 5.0, 5.5, 6.0)

@@ -2,10 +2,15 @@
 
 Bounds measured on rendered Hipparcos fields (default sensor, 50 ms) with
 margins: at 0 and 3 deg/s every isolated guide star to V 5.5 is found, at
-least 90 % of the fainter ones (V 5.5-6.5), at most 3 false detections per
-frame, centroid rms below 0.4 px.  Known limit (not asserted): at 10 deg/s
-(25 px streaks) the along-track centroid of the peak degrades (see the
-module docstring and the bench).
+least 90 % of the fainter ones (V 5.5-6.5), and of all guide stars, blended
+or not, 97 % at 0 deg/s and 99 % at 3 deg/s (measured: 119/120 and 120/120;
+before the deblending 117/120 at 3 deg/s), at most
+3 false detections per frame, centroid rms below 0.4 px.  Close pairs (along
+and across the streak, and a fainter star hidden in a bright one's response a
+streak length away) and streaks cut by the frame edge are found on a
+synthetic frame.  Known limit (not asserted): at 10 deg/s (25 px streaks)
+the along-track centroid of the peak degrades (see the module docstring and
+the bench).
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from scipy.spatial import cKDTree
 
 from experiments.runner import _catalog
 from extract.context import FrameContext
+from extract.detections import FLAG_EDGE
 from extract.fullframe import detect_streaks, match_truth
 from sim.attitude import AngularMotion
 from sim.render import render
@@ -51,6 +57,8 @@ def test_recall_and_false_alarms_on_rendered_frames(rate_deg_s):
     assert bright.n_guide >= 20 and faint.n_guide >= 20   # the field has enough stars
     assert bright.recall == 1.0
     assert faint.recall >= 0.90
+    every = match_truth(det["x"], det["y"], tr[tr["GUIDE"] == 1])   # blends too
+    assert every.recall >= (0.99 if rate_deg_s > 0 else 0.97)
     m = match_truth(det["x"], det["y"], tr)
     assert m.n_false <= 3
     assert np.sqrt(np.mean(m.error_px ** 2)) < 0.4
@@ -71,3 +79,34 @@ def test_single_streak_position_and_no_detection_on_noise():
     empty = Scene.from_pixels([400.3], [600.7], sensor=sensor, exposure_s=0.05,
                               flux_e_per_s=[0.0], motion=AngularMotion.constant(w))
     assert len(detect_streaks(render(empty, sensor, rng=12).pixels, ctx)) == 0
+
+
+def test_close_pairs_and_streaks_cut_by_the_frame_edge():
+    # 3 deg/s at 30 deg: 7.5 px streaks along u; a fainter star 5.5 px along
+    # and 3 px across a brighter one, one 8.5 px along a much brighter one
+    # (inside its matched-filter response, no maximum of its own), and stars
+    # whose streaks leave the frame: each found within 1 px, none spurious
+    sensor = Sensor()
+    a = math.radians(30.0)
+    w = math.radians(3.0) * np.array([math.cos(a), math.sin(a), 0.0])
+    ctx = FrameContext.from_rate(sensor, omega_rad_s=w, exposure_s=0.05)
+    b = np.asarray(ctx.blur_px)
+    u = b / np.hypot(*b)
+    v = np.array([-u[1], u[0]])
+    xy = np.array([[300.3, 400.6], [300.3, 400.6] + 5.5 * u,
+                   [600.2, 300.4], [600.2, 300.4] + 3.0 * v,
+                   [700.5, 700.5], [700.5, 700.5] + 8.5 * u,
+                   [1022.6, 500.3], [400.4, 0.8], [1.2, 800.7]])
+    vmag = [4.0, 5.5, 4.0, 5.0, 3.5, 5.0, 5.0, 5.0, 5.0]
+    sc = Scene.from_pixels(xy[:, 0], xy[:, 1], sensor=sensor, exposure_s=0.05, vmag=vmag,
+                           motion=AngularMotion.constant(w))
+    fr = render(sc, sensor, rng=5)  # fixed seed
+    det = detect_streaks(fr.pixels, ctx)
+    tr = fr.truth
+    dist, j = cKDTree(np.c_[det["x"], det["y"]]).query(np.c_[tr["X"], tr["Y"]])
+    assert np.all(dist < 1.0), dist
+    assert len(det) == len(tr)                      # no spurious or duplicate detection
+    edge = np.zeros(len(tr), dtype=bool)
+    edge[-3:] = True
+    assert np.all(det["flags"][j[edge]] & FLAG_EDGE)
+    assert not np.any(det["flags"][j[~edge]] & FLAG_EDGE)
