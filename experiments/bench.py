@@ -190,7 +190,8 @@ def bench_fullframe(sensor, *, frames: int, repeats: int, seed: int,
 
     from extract import fullframe
     from extract.context import FrameContext
-    from extract.fullframe import detect_streaks, match_truth
+    from extract.fullframe import detect_streaks
+    from extract.matching import match_truth
     from sim.render import render
 
     T = 0.05

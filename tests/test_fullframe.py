@@ -24,7 +24,8 @@ from scipy.spatial import cKDTree
 from experiments.runner import _catalog
 from extract.context import FrameContext
 from extract.detections import FLAG_EDGE
-from extract.fullframe import detect_streaks, match_truth
+from extract.fullframe import detect_streaks
+from extract.matching import match_truth
 from sim.attitude import AngularMotion
 from sim.render import render
 from sim.scene import Scene
