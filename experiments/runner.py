@@ -45,6 +45,31 @@ RESULT_COLUMNS = ["angular_rate_deg_s", "exposure_ms", "rate_axis_deg", "method"
                   "err_clean_mean_arcsec"]
 
 
+@lru_cache(maxsize=1)
+def _tune_allocator() -> bool:
+    """Keep numpy's large temporaries on the heap in Dask workers (glibc only).
+
+    Dask's nanny starts workers with ``MALLOC_TRIM_THRESHOLD_=65536``, which
+    also freezes glibc's mmap threshold at 128 KiB: every temporary array above
+    it is then mmap-ed and unmapped again, page fault by page fault, and the
+    window rendering and extraction run 2.7x slower (measured; see
+    experiments/bench_sweep.py).  Raising the mmap threshold (M_MMAP_THRESHOLD
+    = -3) to 256 MiB and the trim threshold (M_TRIM_THRESHOLD = -1) to 512 MiB
+    restores the speed of a plain process.
+    """
+    import ctypes
+    import ctypes.util
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        return bool(libc.mallopt(-3, 256 * 1024 * 1024) and libc.mallopt(-1, 512 * 1024 * 1024))
+    except (OSError, AttributeError):
+        return False
+
+
 @lru_cache(maxsize=2)
 def _catalog():
     from catalog.load import load_catalog
@@ -138,6 +163,7 @@ def run_chunk(grid_map: dict, cond_index: int, frame_start: int, frame_stop: int
     from extract.registry import get_method
     from sim.camera import unproject
 
+    _tune_allocator()
     grid = Grid(**grid_map)
     cond = grid.conditions()[cond_index]
     sensor = grid.make_sensor()

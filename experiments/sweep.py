@@ -124,7 +124,8 @@ def _client(workers: int | None, scheduler: str | None):
 
 def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = None,
               scheduler: str | None = None, resume: bool = False, overwrite: bool = False,
-              chunk_frames: int = 10, progress: bool | None = None, label: str = "sweep") -> Path:
+              chunk_frames: int = 10, progress: bool | None = None, label: str = "sweep",
+              force_cluster: bool = False) -> Path:
     """Run every task of ``grid`` and write the results file.
 
     Parameters
@@ -138,6 +139,8 @@ def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = N
         Continue an interrupted run of the same grid.
     chunk_frames : int
         Frames per task.
+    force_cluster : bool
+        Use a local Dask cluster even for one worker (benchmarks of the scaling).
     """
     from experiments.runner import run_chunk, write_results
 
@@ -159,7 +162,7 @@ def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = N
         bar.enabled = False
     t0 = time.monotonic()
     with bar:
-        if missing and (scheduler is None and (workers or os.cpu_count() or 1) == 1):
+        if missing and not force_cluster and scheduler is None and (workers or os.cpu_count() or 1) == 1:
             for t in missing:
                 records = run_chunk(gmap, *t)
                 _write_json_atomic(pdir / f"{_task_name(t)}.json", records)
@@ -168,6 +171,10 @@ def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = N
             from dask.distributed import as_completed
 
             client, cluster = _client(workers, scheduler)
+            # heaviest first (the longest streaks: rate x exposure), so the last tasks
+            # to finish are short ones and the workers stay busy; results do not depend on it
+            conds = grid.conditions()
+            missing = sorted(missing, key=lambda t: -conds[t[0]].rate_deg_s * conds[t[0]].exposure_ms)
             try:
                 futures = {client.submit(run_chunk, gmap, *t, key=f"{grid.fingerprint()}-{_task_name(t)}",
                                          retries=2, pure=False): t for t in missing}
