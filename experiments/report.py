@@ -100,9 +100,11 @@ def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed) ->
           f"error ratio simple/complex {', '.join(f'{v:.2f}' for v in sc)} over the six "
           "conditions (paper: 0.94-1.07). Both run the same coarse-region + centroid pipeline; the "
           "template only moves the correlation peak, and both are truncated to 7×7.", ""]
-    ok_b = all(v > 0 for v in st)
-    L += [f"2. **Simple beats traditional in error** — {'reproduced' if ok_b else 'not reproduced'}: "
-          "(traditional − simple)/simple = "
+    wins = sum(v > 0 for v in st)
+    verdict_b = ("reproduced" if wins == len(st) and min(st) > 0.5 * min(pst) else
+                 "partly reproduced" if wins > len(st) / 2 else "not reproduced")
+    L += [f"2. **Simple beats traditional in error** — {verdict_b}: simple is more accurate in "
+          f"{wins} of {len(st)} conditions; (traditional − simple)/simple = "
           f"{', '.join(f'{100 * v:+.0f} %' for v in st)} (paper, same definition: "
           f"{', '.join(f'{100 * v:+.1f} %' for v in pst)}). The paper quotes these as "
           "'reductions of 30.5 … 78.4 %'; relative to the traditional error they are "
