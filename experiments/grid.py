@@ -33,7 +33,6 @@ import hashlib
 import itertools
 import json
 import math
-import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -164,14 +163,9 @@ class Grid:
 
 def load_grid(path: str | Path, **overrides) -> Grid:
     """Read a grid TOML file; ``overrides`` (not None) replace its keys."""
-    path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise StarsmearError(f"grid file not found: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise StarsmearError(f"grid file {path} is not valid TOML: {exc}") from None
+    from sim.tomlfile import read_toml
+
+    data = read_toml(path, kind="grid")
     data.update({k: v for k, v in overrides.items() if v is not None})
     return Grid.from_mapping(data, source=str(path))
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -268,16 +267,10 @@ class Sensor:
         Keys are the field names, at top level or inside a ``[sensor]``
         table; fields not given keep their defaults.
         """
+        from sim.tomlfile import read_toml
+
         path = Path(path)
-        try:
-            with path.open("rb") as fh:
-                data = tomllib.load(fh)
-        except FileNotFoundError:
-            raise StarsmearError(f"sensor file not found: {path}") from None
-        except OSError as exc:
-            raise StarsmearError(f"cannot read sensor file {path}: {exc.strerror}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise StarsmearError(f"sensor file {path} is not valid TOML: {exc}") from None
+        data = read_toml(path, kind="sensor")
         if "sensor" in data:
             extra = set(data) - {"sensor"}
             if extra:

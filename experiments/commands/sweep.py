@@ -47,20 +47,13 @@ def add_arguments(p) -> None:
 
 
 def build_grid(args):
-    import tomllib
-
     from experiments.grid import Grid
+    from sim.tomlfile import read_toml
 
     data: dict = {}
     if args.grid:
-        try:
-            with open(args.grid, "rb") as fh:
-                data = tomllib.load(fh)
-        except FileNotFoundError:
-            raise StarsmearError(f"grid file not found: {args.grid}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise StarsmearError(f"grid file {args.grid} is not valid TOML: {exc}") from None
-        for meta in ("table", "sweep", "paper_exposures_ms"):
+        data = read_toml(args.grid, kind="grid")
+        for meta in ("table", "sweep", "paper_exposures_ms"):  # reproduce-only keys
             data.pop(meta, None)
     if args.rates is not None:
         data["rates_deg_s"] = _floats("--rates")(args.rates)
@@ -79,11 +72,8 @@ def build_grid(args):
     if args.sensor:
         from sim.sensor import Sensor
 
-        Sensor.from_toml(args.sensor)  # validate
-        import tomllib as _t
-
-        with open(args.sensor, "rb") as fh:
-            s = _t.load(fh)
+        Sensor.from_toml(args.sensor)  # validate, with the sensor file's messages
+        s = read_toml(args.sensor, kind="sensor")
         data["sensor"] = {**data.get("sensor", {}), **s.get("sensor", s)}
     for key, opt in (("rates_deg_s", "--rates"), ("exposures_ms", "--exposures-ms"),
                      ("methods", "--methods")):
