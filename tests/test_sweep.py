@@ -146,3 +146,25 @@ def test_plot_from_results(tmp_path, run_cli):
     assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     code, _, err = run_cli("plot", tmp_path / "missing.csv")
     assert code == 2 and "not found" in err
+
+
+def test_grid_file_and_parquet_output(tmp_path, run_cli):
+    """A paper-table TOML drives a sweep (one schema); command-line options override it."""
+    from importlib import resources
+
+    import pyarrow.parquet as pq
+
+    grid = resources.files("experiments").joinpath("table2.toml")
+    out = tmp_path / "g.parquet"
+    code, _, err = run_cli("sweep", "--grid", grid, "--frames", 2, "--rates", "1,3", "--workers", 1,
+                           "--no-progress", "-o", out)
+    assert code == 0, err
+    t = pq.read_table(out).to_pylist()
+    assert [(r["angular_rate_deg_s"], r["exposure_ms"], r["method"]) for r in t] == \
+        [(1.0, 86.0, "simple"), (3.0, 86.0, "simple")]
+    code, _, err = run_cli("sweep", "--grid", tmp_path / "none.toml", "-o", tmp_path / "x.csv")
+    assert code == 2 and "grid file not found" in err
+    bad = tmp_path / "bad.toml"
+    bad.write_text("rates_deg_s = [1]\nexposures_ms = [50]\nmethods = ['simple']\nwindowz = 3\n")
+    code, _, err = run_cli("sweep", "--grid", bad, "-o", tmp_path / "x.csv")
+    assert code == 2 and "unknown key" in err and not (tmp_path / "x.csv").exists()
