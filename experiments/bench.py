@@ -178,9 +178,15 @@ def bench_extraction(sensor, *, repeats: int, seed: int) -> tuple[list[tuple], s
     return [(n, t, t / base) for n, t in rows], f"{len(org)} windows of {N} x {N} px"
 
 
+MAG_BINS = ((-2.0, 4.0), (4.0, 5.0), (5.0, 5.5), (5.5, 6.0), (6.0, 6.38))
+
+
 def bench_fullframe(sensor, *, frames: int, repeats: int, seed: int,
-                    rates=(3.0, 5.0, 10.0)) -> list[tuple]:
+                    rates=(3.0, 5.0, 10.0)) -> tuple[list[tuple], list[tuple]]:
     """Ours vs SEP on the same frames; also ours on a first call at a new rate.
+
+    Returns the timing/recall rows and, per rate, detector and magnitude bin,
+    the recall of the guide stars in that bin ``(rate, name, lo, hi, found, n)``.
 
     ``detect_streaks`` caches its filter tables per streak vector; the
     "cold" row clears that cache before every call (what each frame costs
@@ -195,8 +201,9 @@ def bench_fullframe(sensor, *, frames: int, repeats: int, seed: int,
     from sim.render import render
 
     T = 0.05
-    out = []
+    out, by_mag = [], []
     for rate in rates:
+        mag = {name: np.zeros((len(MAG_BINS), 2)) for name in ("ours", "sep")}
         sc = _scene(sensor, rate, T)
         ctx = FrameContext.from_rate(sensor, omega_rad_s=_omega(rate), exposure_s=T)
         acc = {"ours": [[], [], [], [], []], "sep": [[], [], [], [], []],
@@ -225,12 +232,21 @@ def bench_fullframe(sensor, *, frames: int, repeats: int, seed: int,
                 a[2].append(m.n_guide)
                 a[3].append(m.n_false)
                 a[4].extend(m.error_px)
+                if name in mag:
+                    for b, (lo, hi) in enumerate(MAG_BINS):
+                        sub = fr.truth[(fr.truth["GUIDE"] == 1) & (fr.truth["VMAG"] > lo)
+                                       & (fr.truth["VMAG"] <= hi)]
+                        mb = match_truth(det["x"], det["y"], sub, radius_px=2.0)
+                        mag[name][b] += (mb.n_found, mb.n_guide)
+        for name, counts in mag.items():
+            by_mag += [(rate, name, lo, hi, int(c[0]), int(c[1]))
+                       for (lo, hi), c in zip(MAG_BINS, counts)]
         t_ours = float(np.median(acc["ours"][0]))
         for name, a in acc.items():
             t = float(np.median(a[0]))
             out.append((rate, name, t, t / t_ours, sum(a[1]) / max(1, sum(a[2])),
                         float(np.mean(a[3])), float(np.sqrt(np.mean(np.square(a[4]))))))
-    return out
+    return out, by_mag
 
 
 def bench_crlb(sensor, *, rates, vmags, n_stars: int, seed: int) -> list[tuple]:
@@ -332,8 +348,8 @@ def run_bench(*, quick: bool = False, seed: int = 0, reproduce_frames: int | Non
         md += [f"## Full-frame detection, no prior ({fr} frame(s) per rate, 50 ms)", "",
                "| rate °/s | detector | median ms | × ours | guide recall | false / frame "
                "| rms centroid err px |", "|---:|---|---:|---:|---:|---:|---:|"]
-        for rate, name, t, r, rec, fa, err in bench_fullframe(
-                sensor, frames=fr, repeats=rep, seed=seed):
+        ff_rows, ff_mag = bench_fullframe(sensor, frames=fr, repeats=rep, seed=seed)
+        for rate, name, t, r, rec, fa, err in ff_rows:
             label = {"ours": "ours (extract.fullframe.detect_streaks)",
                      "sep": "SEP (Background + extract, 1.5σ)",
                      "cold": "ours, first frame at a new rate (filter tables built)"}[name]
@@ -342,7 +358,17 @@ def run_bench(*, quick: bool = False, seed: int = 0, reproduce_frames: int | Non
         md += ["", "A guide star is found with a detection within 2 px of its mid-exposure "
                "position; a false detection has no truth star (of any magnitude) within 2 px.  "
                "Ours and SEP are timed alternately on each frame; × ours is the ratio of "
-               "medians (SEP / ours = the speed-up).", ""]
+               "medians (SEP / ours = the speed-up).", "",
+               "Guide-star recall by magnitude (found / guide stars in the bin):", "",
+               "| rate °/s | detector | " + " | ".join(f"V {lo:g}-{hi:g}" if lo > -2 else
+                                                       f"V ≤ {hi:g}" for lo, hi in MAG_BINS) + " |",
+               "|---:|---|" + "---:|" * len(MAG_BINS)]
+        for rate in sorted({r[0] for r in ff_mag}):
+            for name in ("ours", "sep"):
+                cells = [f"{f / n:.2f} ({n})" if n else "—" for (rt, nm, _, _, f, n) in ff_mag
+                         if rt == rate and nm == name]
+                md.append(f"| {rate:g} | {name} | " + " | ".join(cells) + " |")
+        md.append("")
     if "crlb" in sections:
         rates = (3.0,) if quick else (1.0, 3.0, 5.0, 10.0)
         vmags = (3.0, 5.5) if quick else (2.0, 3.0, 4.0, 5.0, 5.5, 6.0)
