@@ -161,14 +161,18 @@ def _guide_windows(frame, sensor, rate_deg_s, T):
     return cut_windows(frame.pixels, org, N), org, blur, g, N
 
 
-def bench_extraction(sensor, *, repeats: int, seed: int) -> tuple[list[tuple], str]:
+def bench_extraction(sensor, *, repeats: int, seed: int,
+                     n_windows: int = 77) -> tuple[list[tuple], str]:
+    """Every method on ``n_windows`` tracking windows of one rendered frame (the issue's
+    "typical field": ~77 guide stars), 3 deg/s, 86 ms, windows sized by the tracking policy."""
     from extract.context import FrameContext
     from extract.registry import METHODS, get_method
     from sim.render import render
 
-    T = 0.05
+    T = 0.086  # the paper's group-1 exposure: 13 px streaks, windows of the tracking policy
     fr = render(_scene(sensor, 3.0, T), sensor, rng=seed)
     win, org, blur, _, N = _guide_windows(fr, sensor, 3.0, T)
+    win, org, blur = win[:n_windows], org[:n_windows], blur[:n_windows]
     ctx = FrameContext(sensor=sensor, exposure_s=T, blur_px=blur, omega_rad_s=_omega(3.0))
     rows = []
     for name in METHODS:
@@ -339,9 +343,10 @@ def run_bench(*, quick: bool = False, seed: int = 0, reproduce_frames: int | Non
         md += ["", f"quadrature / closed form = **{rows[2][1] / rows[1][1]:.0f}×**", ""]
     if "extract" in sections:
         rows, what = bench_extraction(sensor, repeats=rep, seed=seed)
-        md += [f"## Extraction per frame ({what}, 3 °/s, 50 ms)", "",
-               "| method | median ms / frame | × simple |", "|---|---:|---:|"]
-        md += [f"| {n} | {_ms(t)} | {r:.2f} |" for n, t, r in rows]
+        md += [f"## Extraction per frame ({what}, 3 °/s, 86 ms)", "",
+               "| method | median ms / frame | µs / window | × simple |", "|---|---:|---:|---:|"]
+        nwin = int(what.split()[0])
+        md += [f"| {n} | {_ms(t)} | {1e6 * t / nwin:.1f} | {r:.2f} |" for n, t, r in rows]
         md.append("")
     if "fullframe" in sections:
         fr = 1 if quick else 4

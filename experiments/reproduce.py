@@ -12,7 +12,6 @@ resumable, parallel, the same code path as ``starsmear sweep``.
 from __future__ import annotations
 
 import csv
-import json
 import logging
 import tomllib
 from importlib import resources
@@ -23,7 +22,7 @@ import numpy as np
 from experiments.grid import Grid
 from experiments.results_io import write_rows
 from experiments.runner import summary_rows
-from experiments.sweep import parts_dir, run_sweep, tasks_of
+from experiments.sweep import parts_dir, read_records, run_sweep
 from sim.errors import StarsmearError
 
 __all__ = ["run_reproduce", "load_tables", "paper_rows", "PAPER_COLUMNS", "EXTRA_METHODS"]
@@ -106,11 +105,7 @@ def run_reproduce(out_dir: str | Path, *, frames: int = 100, seed: int = 0,
         run_sweep(grid, res, workers=workers, resume=resume and parts_dir(res).exists(),
                   overwrite=not resume, progress=progress,
                   label=f"reproduce group {gi} (tables {ts[0]}-{ts[-1]})")
-        records = []
-        for t in tasks_of(grid, json.loads((parts_dir(res) / "manifest.json").read_text())
-                          ["chunk_frames"]):
-            name = f"c{t[0]:04d}_f{t[1]:06d}-{t[2]:06d}.json"
-            records.extend(json.loads((parts_dir(res) / name).read_text()))
+        records = read_records(res)
         rows = summary_rows(grid, records)
         group_rows.extend(rows)
         conds = grid.conditions()

@@ -30,7 +30,7 @@ from experiments.grid import Grid
 from experiments.progress import Progress
 from sim.errors import StarsmearError
 
-__all__ = ["run_sweep", "parts_dir", "tasks_of"]
+__all__ = ["run_sweep", "read_records", "parts_dir", "tasks_of"]
 
 log = logging.getLogger(__name__)
 
@@ -187,8 +187,16 @@ def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = N
                 if cluster is not None:
                     cluster.close()
     log.info("tasks finished in %.1f s", time.monotonic() - t0)
-    records = []
-    for t in tasks:
-        records.extend(json.loads((pdir / f"{_task_name(t)}.json").read_text()))
-    write_results(grid, records, results)
+    write_results(grid, read_records(results), results)
     return results
+
+
+def read_records(results: str | os.PathLike) -> list[dict]:
+    """The per-frame records of a finished sweep, in task order (from ``RESULTS.parts/``)."""
+    pdir = parts_dir(Path(results))
+    manifest = json.loads((pdir / "manifest.json").read_text())
+    grid = Grid(**manifest["grid"])
+    records = []
+    for t in tasks_of(grid, int(manifest["chunk_frames"])):
+        records.extend(json.loads((pdir / f"{_task_name(t)}.json").read_text()))
+    return records

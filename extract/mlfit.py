@@ -35,7 +35,7 @@ from extract.model import smeared_model
 from extract.streak import StreakConfig, StreakExtractor
 from sim.errors import StarsmearError
 
-__all__ = ["MLFitConfig", "MLFitExtractor", "smeared_model"]
+__all__ = ["MLFitConfig", "MLFitExtractor"]
 
 
 
