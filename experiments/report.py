@@ -128,7 +128,7 @@ def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed) ->
     # ---- extra methods
     L += ["## All methods, including ours (not in tables.csv)", "",
           "| rate (°/s) | exp (ms) | method | Δθ mean (″) | Δθ perfect calibration (″) | Δθ 3σ (″) | "
-          "γ mean | γ min | correct γ | false γ | median star error (px) | "
+          "γ mean | γ min | correct γ | false γ | star error median / p68 / p95 (″) | "
           "attitude cross-boresight rms (″) | roll rms (″) | t/100 frames (s) |",
           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in group_rows:
@@ -136,7 +136,8 @@ def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed) ->
                  f"{_f(r['err_mean_arcsec'])} | {_f(r.get('err_clean_mean_arcsec'))} | "
                  f"{_f(r['err_3sigma_arcsec'])} | {_f(r['rate_mean'], 3)} | "
                  f"{_f(r['rate_min'], 3)} | {_f(r['correct_rate_mean'], 3)} | "
-                 f"{_f(r['false_rate_mean'], 3)} | {_f(r['star_err_median_px'], 3)} | "
+                 f"{_f(r['false_rate_mean'], 3)} | {_f(r['star_err_median_arcsec'], 1)} / "
+                 f"{_f(r['star_err_p68_arcsec'], 1)} / {_f(r['star_err_p95_arcsec'], 1)} | "
                  f"{_f(r['cross_boresight_rms_arcsec'])} | {_f(r['roll_rms_arcsec'])} | "
                  f"{_f(r['time_100_frames_s'], 3)} |")
     L += ["", "Δθ perfect calibration: the same detections scored through the exact camera model "

@@ -14,7 +14,7 @@ Per frame (:func:`score_frame`):
   definition, where any reported centroid counts), and beside it the
   rate of *correct* extractions (centroid within ``correct_px`` of the
   truth) and of false ones.
-* per-star centroid errors (px), and the attitude from the extracted stars
+* per-star centroid errors (px and arcsec: median, 68th and 95th percentiles, maximum), and the attitude from the extracted stars
   (Wahba / SVD) with its cross-boresight and roll errors.
 
 Over frames (:func:`summarise`): mean and 3 sigma of eq (15), mean / max /
@@ -119,8 +119,9 @@ def score_frame(*, ok: np.ndarray, x: np.ndarray, y: np.ndarray, x_true: np.ndar
 
 SUMMARY_COLUMNS = ("err_mean_arcsec", "err_3sigma_arcsec", "rate_mean", "rate_max", "rate_min",
                    "correct_rate_mean", "false_rate_mean", "frames", "frames_below_2_stars",
-                   "guide_stars_mean", "star_err_median_px", "star_err_p95_px",
-                   "star_err_median_arcsec", "cross_boresight_rms_arcsec", "roll_rms_arcsec")
+                   "guide_stars_mean", "star_err_median_px", "star_err_p68_px", "star_err_p95_px",
+                   "star_err_max_px", "star_err_median_arcsec", "star_err_p68_arcsec",
+                   "star_err_p95_arcsec", "cross_boresight_rms_arcsec", "roll_rms_arcsec")
 
 
 def summarise(scores: list[FrameScore], *, pixel_arcsec: float) -> dict[str, float]:
@@ -147,8 +148,12 @@ def summarise(scores: list[FrameScore], *, pixel_arcsec: float) -> dict[str, flo
         "frames_below_2_stars": int(np.sum(~good)),
         "guide_stars_mean": stat(np.mean, np.array([s.n_guide for s in scores], dtype=float)),
         "star_err_median_px": stat(np.median, star),
+        "star_err_p68_px": stat(lambda a: np.percentile(a, 68.27), star),
         "star_err_p95_px": stat(lambda a: np.percentile(a, 95), star),
+        "star_err_max_px": stat(np.max, star),
         "star_err_median_arcsec": stat(np.median, star) * pixel_arcsec,
+        "star_err_p68_arcsec": stat(lambda a: np.percentile(a, 68.27), star) * pixel_arcsec,
+        "star_err_p95_arcsec": stat(lambda a: np.percentile(a, 95), star) * pixel_arcsec,
         "cross_boresight_rms_arcsec": stat(lambda a: np.sqrt(np.mean(a * a)), cb[np.isfinite(cb)]),
         "roll_rms_arcsec": stat(lambda a: np.sqrt(np.mean(a * a)), ro[np.isfinite(ro)]),
     }

@@ -107,3 +107,8 @@ def test_summary_counts_frames_with_too_few_stars():
     assert s["frames"] == 3 and s["frames_below_2_stars"] == 1
     assert s["rate_max"] == 1.0 and s["rate_min"] == pytest.approx(1 / 3)
     assert s["rate_mean"] == pytest.approx(2 / 3)
+    # every extracted centroid is 0.1 px off in x: the distribution is a spike at 0.1 px
+    pix = sensor.pixel_angle_rad * RAD_TO_ARCSEC
+    for q in ("median", "p68", "p95", "max"):
+        assert s[f"star_err_{q}_px"] == pytest.approx(0.1, abs=1e-9)
+    assert s["star_err_p95_arcsec"] == pytest.approx(0.1 * pix, rel=1e-9)
