@@ -114,7 +114,7 @@ def simulate_frame(grid: Grid, cond: Condition, k: int, *, sensor=None, catalog=
     sensor = sensor or grid.make_sensor()
     catalog = catalog if catalog is not None else _catalog()
     from catalog.field import stars_in_field
-    from catalog.stars import DEFAULT_EPOCH
+    from catalog.stars import DEFAULT_EPOCH, julian_year_tt
 
     omega = cond.omega_rad_s()
     motion = AngularMotion.constant(omega)
@@ -123,8 +123,11 @@ def simulate_frame(grid: Grid, cond: Condition, k: int, *, sensor=None, catalog=
     t_k = k * grid.frame_interval_ms * 1e-3
     C = propagate(C0, motion, t_k)
     epoch = epoch_plus(DEFAULT_EPOCH, t_k)
+    # the catalog propagation takes the Julian year; convert the ISO string once, not per use
+    epoch_jyear = julian_year_tt(epoch)
     exposure_s = cond.exposure_ms * 1e-3
-    stars = stars_in_field(catalog, C, sensor, epoch=epoch, motion=motion, exposure_s=exposure_s)
+    stars = stars_in_field(catalog, C, sensor, epoch=epoch_jyear, motion=motion,
+                           exposure_s=exposure_s)
     x, y = project(sensor, stars.u_icrs @ C.T)
     guide = np.flatnonzero((stars.vmag >= -0.62) & (stars.vmag <= grid.guide_mag_max)
                            & (x >= -0.5) & (x < sensor.width_px - 0.5)
