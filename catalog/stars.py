@@ -4,13 +4,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
-from astropy.time import Time
 
 from catalog.photometry import teff_from_bv
 from sim.attitude import radec_to_unit
 from sim.errors import StarsmearError
+
+if TYPE_CHECKING:
+    from astropy.time import Time
 
 __all__ = ["StarTable", "julian_year_tt", "DEFAULT_EPOCH", "MAS_TO_RAD"]
 
@@ -23,6 +26,8 @@ def julian_year_tt(epoch: str | float | Time) -> float:
     """A Julian epoch (TT) from an ISO-8601 UTC string, a Time, or a number (Julian year)."""
     if isinstance(epoch, int | float):
         return float(epoch)
+    from astropy.time import Time  # not at import: 0.2 s that a sweep's workers need not pay
+
     if isinstance(epoch, Time):
         return float(epoch.tt.jyear)
     try:

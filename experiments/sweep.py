@@ -99,6 +99,40 @@ def _prepare(grid: Grid, results: Path, *, resume: bool, overwrite: bool,
     return pdir, tasks
 
 
+_WARM_MODULE = "experiments.worker_warmup"
+_ONE_THREAD = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
+def start_warm_forkserver() -> bool:
+    """Start the forkserver that the local workers are forked from, warm.
+
+    The server imports :mod:`experiments.worker_warmup` (everything a task
+    needs, plus one frame through every method) while this process goes on
+    with its own start-up; every local worker is then forked from it ready to
+    work.  It gets one BLAS/OpenMP/numba thread, as Dask gives a spawned
+    worker.  Returns False where the platform has no forkserver (the workers
+    are then spawned, as Dask does by default).  A server that is already
+    running is kept.
+    """
+    import multiprocessing
+    from multiprocessing import forkserver
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return False
+    multiprocessing.get_context("forkserver").set_forkserver_preload([_WARM_MODULE])
+    saved = {k: os.environ.get(k) for k in _ONE_THREAD}
+    os.environ.update({k: "1" for k in _ONE_THREAD})
+    try:
+        forkserver.ensure_running()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return True
+
+
 def _client(workers: int | None, scheduler: str | None):
     try:
         from dask.distributed import Client, LocalCluster
@@ -125,7 +159,7 @@ def _client(workers: int | None, scheduler: str | None):
 def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = None,
               scheduler: str | None = None, resume: bool = False, overwrite: bool = False,
               chunk_frames: int = 10, progress: bool | None = None, label: str = "sweep",
-              force_cluster: bool = False) -> Path:
+              force_cluster: bool = False, warm_workers: bool = True) -> Path:
     """Run every task of ``grid`` and write the results file.
 
     Parameters
@@ -141,9 +175,10 @@ def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = N
         Frames per task.
     force_cluster : bool
         Use a local Dask cluster even for one worker (benchmarks of the scaling).
+    warm_workers : bool
+        Fork the local workers from a warm forkserver (:func:`start_warm_forkserver`);
+        False spawns them as Dask does by default (benchmarks of what that costs).
     """
-    from experiments.runner import run_chunk, write_results
-
     results = Path(results)
     if results.suffix.lower() not in (".csv", ".parquet"):
         raise StarsmearError(f"results file must end in .csv or .parquet, got {results.name}")
@@ -155,6 +190,14 @@ def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = N
                            chunk_frames=chunk_frames)
     missing = [t for t in tasks if not (pdir / f"{_task_name(t)}.json").exists()]
     log.info("%d tasks, %d to run", len(tasks), len(missing))
+    in_process = not force_cluster and scheduler is None and (workers or os.cpu_count() or 1) == 1
+    # local workers are forked from a warm forkserver, started now so that its imports
+    # overlap ours (experiments/worker_warmup.py); Dask's default is to spawn them cold
+    start_method = "spawn"
+    if missing and warm_workers and not in_process and scheduler is None and start_warm_forkserver():
+        start_method = "forkserver"
+    from experiments.runner import run_chunk, write_results
+
     gmap = asdict(grid)
     bar = Progress(len(tasks), label, done=len(tasks) - len(missing),
                    force=bool(progress))
@@ -162,33 +205,44 @@ def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = N
         bar.enabled = False
     t0 = time.monotonic()
     with bar:
-        if missing and not force_cluster and scheduler is None and (workers or os.cpu_count() or 1) == 1:
+        if missing and in_process:
             for t in missing:
                 records = run_chunk(gmap, *t)
                 _write_json_atomic(pdir / f"{_task_name(t)}.json", records)
                 bar.advance()
         elif missing:
-            from dask.distributed import as_completed
-
-            client, cluster = _client(workers, scheduler)
-            # heaviest first (the longest streaks: rate x exposure), so the last tasks
-            # to finish are short ones and the workers stay busy; results do not depend on it
-            conds = grid.conditions()
-            missing = sorted(missing, key=lambda t: -conds[t[0]].rate_deg_s * conds[t[0]].exposure_ms)
-            try:
-                futures = {client.submit(run_chunk, gmap, *t, key=f"{grid.fingerprint()}-{_task_name(t)}",
-                                         retries=2, pure=False): t for t in missing}
-                for fut in as_completed(futures):
-                    t = futures[fut]
-                    _write_json_atomic(pdir / f"{_task_name(t)}.json", fut.result())
-                    bar.advance()
-            finally:
-                client.close()
-                if cluster is not None:
-                    cluster.close()
+            _run_on_dask(grid, gmap, missing, pdir, bar, workers=workers, scheduler=scheduler,
+                         start_method=start_method)
     log.info("tasks finished in %.1f s", time.monotonic() - t0)
     write_results(grid, read_records(results), results)
     return results
+
+
+def _run_on_dask(grid: Grid, gmap: dict, missing: list, pdir: Path, bar: Progress, *,
+                 workers: int | None, scheduler: str | None, start_method: str) -> None:
+    import dask
+    from dask.distributed import as_completed
+
+    from experiments.runner import run_chunk
+
+    # the method is read whenever a nanny starts a worker process, also when it restarts a lost one
+    with dask.config.set({"distributed.worker.multiprocessing-method": start_method}):
+        client, cluster = _client(workers, scheduler)
+        # heaviest first (the longest streaks: rate x exposure), so the last tasks
+        # to finish are short ones and the workers stay busy; results do not depend on it
+        conds = grid.conditions()
+        missing = sorted(missing, key=lambda t: -conds[t[0]].rate_deg_s * conds[t[0]].exposure_ms)
+        try:
+            futures = {client.submit(run_chunk, gmap, *t, key=f"{grid.fingerprint()}-{_task_name(t)}",
+                                     retries=2, pure=False): t for t in missing}
+            for fut in as_completed(futures):
+                t = futures[fut]
+                _write_json_atomic(pdir / f"{_task_name(t)}.json", fut.result())
+                bar.advance()
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
 
 
 def read_records(results: str | os.PathLike) -> list[dict]:

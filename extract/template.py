@@ -25,7 +25,6 @@ import functools
 import math
 
 import numpy as np
-from scipy import integrate
 from scipy.special import erf
 
 from sim.errors import StarsmearError
@@ -320,6 +319,8 @@ def complex_template_quadrature(sensor: Sensor, blur_px, *, flux_e: float,
     Same output as :func:`complex_template`; kept for the benchmark that shows
     the closed form is orders of magnitude faster, and as a test reference.
     """
+    from scipy import integrate  # only here: 0.1 s of import the extractors need not pay
+
     b = np.asarray(blur_px, dtype=float).reshape(2)
     s = sensor.psf_sigma_px
     dx, dy = _grid(size_px)

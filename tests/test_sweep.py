@@ -43,30 +43,83 @@ def test_same_results_with_one_and_two_workers(tmp_path, run_cli):
     assert code == 0 and _rows(tmp_path / "s4.csv") != a
 
 
-def test_resume_after_sigkill_matches_uninterrupted(tmp_path):
-    # enough work (90 one-frame tasks of the two slowest methods) that the kill lands mid-sweep
-    args = ["sweep", "--rates", "1,2,3", "--exposures-ms", "50", "--methods", "streak,mlfit",
-            "--frames", "30", "--seed", "1", "--chunk-frames", "1", "--workers", "1", "--no-progress"]
-    ref = tmp_path / "ref.csv"
-    assert _cli(*args, "-o", ref).returncode == 0
-    out = tmp_path / "run.csv"
-    parts = tmp_path / "run.csv.parts"
+def _start_and_kill(args: list, out: Path, *, n_parts: int, group: bool) -> list:
+    """Start a sweep, SIGKILL it once ``n_parts`` parts are on disk; its descendants' pids.
+
+    ``group`` kills the whole process group (Ctrl-C-like); otherwise only the main process
+    (``kill -9 PID``), whose workers must then notice and exit by themselves.
+    """
+    import psutil
+
+    parts = out.with_name(out.name + ".parts")
     p = subprocess.Popen([sys.executable, "-m", "experiments.cli", *args, "-o", str(out)],
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
-        if parts.exists() and len(list(parts.glob("c*.json"))) >= 5:
+        if parts.exists() and len(list(parts.glob("c*.json"))) >= n_parts:
             break
         time.sleep(0.02)
-    os.killpg(p.pid, signal.SIGKILL)
+    children = psutil.Process(p.pid).children(recursive=True)
+    if group:
+        os.killpg(p.pid, signal.SIGKILL)
+    else:
+        os.kill(p.pid, signal.SIGKILL)
     p.wait()
+    return children
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_resume_after_sigkill_matches_uninterrupted(tmp_path, workers):
+    """Kill -9 mid-sweep, resume: the same file as an uninterrupted run.  With 2 local
+    workers only the main process is killed: its orphaned workers must exit on their own."""
+    import psutil
+
+    # enough work (90 one-frame tasks of the two slowest methods) that the kill lands mid-sweep
+    args = ["sweep", "--rates", "1,2,3", "--exposures-ms", "50", "--methods", "streak,mlfit",
+            "--frames", "30", "--seed", "1", "--chunk-frames", "1", "--no-progress"]
+    ref = tmp_path / "ref.csv"
+    assert _cli(*args, "--workers", 1, "-o", ref).returncode == 0
+    out = tmp_path / "run.csv"
+    parts = tmp_path / "run.csv.parts"
+    children = _start_and_kill([*args, "--workers", str(workers)], out, n_parts=5,
+                               group=workers == 1)
     done = len(list(parts.glob("c*.json")))
     assert 5 <= done < 90 and not out.exists(), "the kill must land mid-sweep"
-    r = _cli(*args, "--resume", "-o", out)
+    if workers > 1:
+        assert len(children) >= workers  # the workers (and the forkserver) were running
+        _, alive = psutil.wait_procs(children, timeout=30)
+        assert not alive, f"orphaned workers still running: {alive}"
+    r = _cli(*args, "--workers", workers, "--resume", "-o", out)
     assert r.returncode == 0, r.stderr
     assert _rows(out) == _rows(ref)
     assert len(list(parts.glob("c*.json"))) == 90
     assert not list(parts.glob(".*.tmp"))  # no half-written part survives
+
+
+def test_local_workers_are_forked_warm(tmp_path):
+    """The forkserver behind the local workers has imported and run the extractors, with
+    one BLAS/OpenMP thread, and leaves this process's environment as it was."""
+    script = tmp_path / "probe.py"
+    script.write_text(
+        "import multiprocessing, os, sys\n"
+        "from experiments.sweep import start_warm_forkserver\n\n"
+        "def probe(q):\n"
+        "    q.put(('extract.mlfit' in sys.modules, os.environ.get('OMP_NUM_THREADS'),\n"
+        "           sys.modules['experiments.worker_warmup'].WARM))\n\n"
+        "if __name__ == '__main__':\n"
+        "    os.environ['OMP_NUM_THREADS'] = '4'\n"
+        "    assert start_warm_forkserver()\n"
+        "    ctx = multiprocessing.get_context('forkserver')\n"
+        "    q = ctx.Queue()\n"
+        "    p = ctx.Process(target=probe, args=(q,))\n"
+        "    p.start()\n"
+        "    print(*q.get(timeout=120), os.environ['OMP_NUM_THREADS'], 'extract.mlfit' in sys.modules)\n"
+        "    p.join()\n")
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=180,
+                       cwd=Path(__file__).resolve().parents[1])
+    assert r.returncode == 0, r.stderr
+    # child: extractors loaded before its first task, one thread; parent: untouched, not loaded
+    assert r.stdout.split() == ["True", "1", "True", "4", "False"]
 
 
 def _free_port() -> int:

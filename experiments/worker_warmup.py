@@ -1,0 +1,44 @@
+"""Warm start of the local sweep workers (imported by the forkserver, not by users).
+
+A local ``starsmear sweep`` starts its Dask workers from a multiprocessing
+*forkserver* that imports this module once.  Importing it loads what every
+task needs — Dask's worker code, the simulator and the extractors, the
+catalog — and runs one small frame through every extraction method, so the
+compiled kernels are loaded and the lazy imports done.  Each worker is then a
+``fork`` of this warm process: it starts in a few milliseconds with nothing
+left to load, instead of a fresh interpreter paying ~1 s of imports and first
+calls before its first task.  The forkserver is started at the beginning of
+:func:`experiments.sweep.run_sweep`, so this work overlaps the main
+process's own start-up (measured in ``experiments/bench_sweep.py``).
+
+The forkserver process is single-threaded when it forks, so the workers are
+safe ``fork`` children.  A failure here only costs speed: the workers import
+what they need when their first task runs.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict
+
+log = logging.getLogger(__name__)
+
+
+def warm_up() -> bool:
+    """Import the workers' modules and run one 1-frame task of every method."""
+    try:
+        import distributed  # noqa: F401  (what a worker process imports first)
+
+        from experiments.grid import Grid
+        from experiments.runner import run_chunk
+        from extract.registry import METHODS
+
+        grid = Grid(rates_deg_s=(3.0,), exposures_ms=(50.0,), methods=tuple(METHODS), frames=1)
+        run_chunk(asdict(grid), 0, 0, 1)
+    except Exception as exc:  # pragma: no cover - only speed is lost
+        log.debug("worker warm-up failed: %s", exc)
+        return False
+    return True
+
+
+WARM = warm_up()
