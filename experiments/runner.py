@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from datetime import datetime, timedelta
 from functools import lru_cache
 
 import numpy as np
@@ -70,6 +71,16 @@ def _tune_allocator() -> bool:
         return False
 
 
+JULIAN_YEAR_S = 365.25 * 86400.0
+
+
+@lru_cache(maxsize=4)
+def _julian_year_tt(epoch: str) -> float:
+    from catalog.stars import julian_year_tt
+
+    return julian_year_tt(epoch)
+
+
 @lru_cache(maxsize=2)
 def _catalog():
     from catalog.load import load_catalog
@@ -108,13 +119,13 @@ def simulate_frame(grid: Grid, cond: Condition, k: int, *, sensor=None, catalog=
     from extract.tracking import plan_windows
     from sim.attitude import AngularMotion, attitude_from_radec_roll, propagate
     from sim.camera import project
-    from sim.scene import Scene, epoch_plus
+    from sim.scene import Scene
     from sim.windows import render_windows
 
     sensor = sensor or grid.make_sensor()
     catalog = catalog if catalog is not None else _catalog()
     from catalog.field import stars_in_field
-    from catalog.stars import DEFAULT_EPOCH, julian_year_tt
+    from catalog.stars import DEFAULT_EPOCH
 
     omega = cond.omega_rad_s()
     motion = AngularMotion.constant(omega)
@@ -122,9 +133,12 @@ def simulate_frame(grid: Grid, cond: Condition, k: int, *, sensor=None, catalog=
     C0 = attitude_from_radec_roll(ra, dec, roll)
     t_k = k * grid.frame_interval_ms * 1e-3
     C = propagate(C0, motion, t_k)
-    epoch = epoch_plus(DEFAULT_EPOCH, t_k)
-    # the catalog propagation takes the Julian year; convert the ISO string once, not per use
-    epoch_jyear = julian_year_tt(epoch)
+    # the catalog propagation takes the TT Julian year: frame 0's (astropy, once per
+    # process) plus the elapsed seconds; the ISO string only labels the scene (the window
+    # path does not read it), so it is advanced with datetime, not a per-frame astropy Time
+    epoch_jyear = _julian_year_tt(DEFAULT_EPOCH) + t_k / JULIAN_YEAR_S
+    epoch = (datetime.fromisoformat(DEFAULT_EPOCH) + timedelta(seconds=t_k)).isoformat(
+        timespec="microseconds") if t_k else DEFAULT_EPOCH
     exposure_s = cond.exposure_ms * 1e-3
     stars = stars_in_field(catalog, C, sensor, epoch=epoch_jyear, motion=motion,
                            exposure_s=exposure_s)
