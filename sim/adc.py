@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from sim.sensor import Sensor
 
@@ -25,13 +26,9 @@ def quantize(charge_e: np.ndarray, sensor: Sensor, *, full_well: bool = True) ->
     full_well : bool
         Clip the charge at the full well before conversion.
     """
-    e = np.asarray(charge_e, dtype=np.float32)
+    e = np.ascontiguousarray(charge_e, dtype=np.float32)
     scale = np.float32(1.0 / sensor.adc_gain_e_per_dn)
     bias = np.float32(sensor.adc_bias_dn)
-    dn = e * scale
-    if sensor.adc_bias_dn:
-        dn += bias
-    np.floor(dn, out=dn)
     top = float(sensor.max_dn)
     if full_well:
         # floor(min(e, Q) g^-1 + b) = min(floor(e g^-1 + b), floor(Q g^-1 + b)): float32
@@ -40,5 +37,16 @@ def quantize(charge_e: np.ndarray, sensor: Sensor, *, full_well: bool = True) ->
         if sensor.adc_bias_dn:
             q += bias
         top = min(top, float(np.floor(q)))
-    np.clip(dn, 0, top, out=dn)
-    return dn.astype(np.uint16)
+    dn = np.empty(e.shape, np.uint16)
+    _convert(e.reshape(-1), scale, bias, bool(sensor.adc_bias_dn), np.float32(top), dn.reshape(-1))
+    return dn
+
+
+@njit(cache=True, fastmath=False)
+def _convert(e, scale, bias, biased, top, dn):
+    """Compiled: dn = clip(floor(e scale (+ bias)), 0, top) in float32, as uint16."""
+    for i in range(np.uint64(e.shape[0])):
+        v = e[i] * scale
+        if biased:
+            v += bias
+        dn[i] = np.uint16(min(max(np.floor(v), np.float32(0.0)), top))

@@ -17,9 +17,12 @@ i.e. dC/dt = -[omega x] C.  Time ``t`` is measured from mid-exposure.
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 from scipy.spatial.transform import Rotation
 
 from sim.errors import StarsmearError
@@ -134,8 +137,9 @@ class AngularMotion:
     def constant(cls, rate_rad_s) -> AngularMotion:
         return cls(rate_rad_s=np.asarray(rate_rad_s, dtype=float))
 
-    @property
+    @functools.cached_property
     def is_constant(self) -> bool:
+        """No angular acceleration and no jitter (computed once: the fields are frozen)."""
         return not (np.any(self.accel_rad_s2) or np.any(self.jitter_amp_rad * self.jitter_freq_hz))
 
     def omega(self, t) -> np.ndarray:
@@ -146,10 +150,44 @@ class AngularMotion:
                 + self.jitter_amp_rad * w * np.cos(w * t + self.jitter_phase_rad))
 
 
+@njit(cache=True, fastmath=False)
+def _rotated(C_ref, w, t, out):
+    """Compiled: ``out[i] = R(-w t[i]) @ C_ref``, R(v) the rotation by the rotation vector v.
+
+    Rodrigues' formula R = I + a [v x] + b [v x]^2 with a = sin(th) / th and
+    b = (1 - cos th) / th^2 = 2 sin^2(th / 2) / th^2 (no cancellation), their
+    Taylor series below th = 1e-4 (error < 1e-17).
+    """
+    for i in range(t.shape[0]):
+        vx, vy, vz = -w[0] * t[i], -w[1] * t[i], -w[2] * t[i]
+        th2 = vx * vx + vy * vy + vz * vz
+        th = math.sqrt(th2)
+        if th < 1e-4:
+            a = 1.0 - th2 / 6.0 * (1.0 - th2 / 20.0)
+            b = 0.5 - th2 / 24.0 * (1.0 - th2 / 30.0)
+        else:
+            a = math.sin(th) / th
+            h = math.sin(0.5 * th) / th
+            b = 2.0 * h * h
+        # R = I + a K + b K^2 with K = [v x]; K^2 = v v^T - th^2 I
+        R00 = 1.0 + b * (vx * vx - th2)
+        R11 = 1.0 + b * (vy * vy - th2)
+        R22 = 1.0 + b * (vz * vz - th2)
+        R01, R10 = b * vx * vy - a * vz, b * vx * vy + a * vz
+        R02, R20 = b * vx * vz + a * vy, b * vx * vz - a * vy
+        R12, R21 = b * vy * vz - a * vx, b * vy * vz + a * vx
+        for j in range(3):
+            c0, c1, c2 = C_ref[0, j], C_ref[1, j], C_ref[2, j]
+            out[i, 0, j] = R00 * c0 + R01 * c1 + R02 * c2
+            out[i, 1, j] = R10 * c0 + R11 * c1 + R12 * c2
+            out[i, 2, j] = R20 * c0 + R21 * c1 + R22 * c2
+
+
 def propagate(C_ref: np.ndarray, motion: AngularMotion, t, *, max_step_s: float = 2e-4) -> np.ndarray:
     """Attitudes (..., 3, 3) at times ``t`` (s from the reference instant).
 
-    Constant rate: the exact rotation ``C(t) = R(-omega t) C_ref``.  Otherwise
+    Constant rate: the exact rotation ``C(t) = R(-omega t) C_ref`` (Rodrigues'
+    formula, compiled; within 4e-16 of scipy's rotation-vector matrices).  Otherwise
     the body rate is integrated with the midpoint rule on steps of at most
     ``max_step_s`` (second-order; the error is far below 1e-6 px for the
     rates and accelerations of star trackers).
@@ -158,8 +196,9 @@ def propagate(C_ref: np.ndarray, motion: AngularMotion, t, *, max_step_s: float 
     t = np.asarray(t, dtype=float)
     flat = t.reshape(-1)
     if motion.is_constant:
-        rot = Rotation.from_rotvec(-np.outer(flat, motion.rate_rad_s))
-        out = rot.as_matrix() @ C_ref
+        out = np.empty((flat.size, 3, 3))
+        _rotated(np.ascontiguousarray(C_ref), np.ascontiguousarray(motion.rate_rad_s),
+                 np.ascontiguousarray(flat), out)
         return out.reshape(t.shape + (3, 3))
     out = np.empty((flat.size, 3, 3))
     # integrate outwards from t = 0 in both directions, visiting sorted times

@@ -41,7 +41,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
+from numba import njit
 
 from sim.sensor import Sensor
 
@@ -129,44 +129,81 @@ def dark_map(sensor: Sensor, *, dark: bool, dsnu: bool, hot: bool) -> np.ndarray
     return d
 
 
+@njit(cache=True, fastmath=False)
+def _charge(signal, org, H, W, bg, add_bg, gain, dark, T, du, add_du, out):
+    """Compiled: lambda of every pixel of the (m, ny, nx) blocks at ``org`` (x, y), in float32.
+
+    ``lam = float32(S)``, ``+ bg`` (if ``add_bg``), ``* G`` (if ``gain`` is a
+    (H, W) map, not (0, 0)), ``+ D T`` (if ``dark`` is a map) or ``+ du`` (if
+    ``add_du``): the float32 operations of numpy's ``lam += bg; lam *= G;
+    lam += D * T`` in that order.  Flat unsigned indices let the rows vectorise.
+    Raises ValueError for a block not on the H x W detector.
+    """
+    m, ny, nx = signal.shape
+    for w in range(m):
+        if org[w, 0] < 0 or org[w, 1] < 0 or org[w, 0] + nx > W or org[w, 1] + ny > H:
+            raise ValueError("a window is not fully on the detector")
+    sf = signal.reshape(-1)
+    gf = gain.reshape(-1)
+    df = dark.reshape(-1)
+    of = out.reshape(-1)
+    has_gain, has_dark = gain.size > 0, dark.size > 0
+    for w in range(m):
+        for r in range(ny):
+            o = np.uint64((w * ny + r) * nx)
+            g = np.uint64((org[w, 1] + r) * W + org[w, 0])
+            for c in range(np.uint64(nx)):
+                v = np.float32(sf[o + c])
+                if add_bg:
+                    v += bg
+                if has_gain:
+                    v *= gf[g + c]
+                if has_dark:
+                    v += df[g + c] * T
+                elif add_du:
+                    v += du
+                of[o + c] = v
+
+
 def expected_charge(signal_e: np.ndarray, sensor: Sensor, *, exposure_s: float,
-                    effects: DetectorEffects, rows=None, cols=None,
-                    origins_xy=None) -> np.ndarray:
+                    effects: DetectorEffects, origins_xy=None) -> np.ndarray:
     """lambda = (S + B T) G + D T for a full frame or a stack of windows.
 
     Parameters
     ----------
     signal_e : array
         Expected star electrons, (H, W) for a frame, (n, N, N) for windows.
-    rows, cols : int arrays broadcastable to ``signal_e``, optional
-        Detector coordinates of the elements (for windows); None = full frame.
     origins_xy : (n, 2) int array, optional
-        Instead of ``rows, cols`` for a (n, N, N) stack: detector pixel (x, y)
-        of each window's [0, 0] (block copies, faster than element indexing).
+        For a (n, N, N) stack: detector pixel (x, y) of each window's [0, 0];
+        the fixed patterns are taken there.
 
     Returns
     -------
     float32 array of the same shape (a new array).
-    """
-    def take(a):
-        if origins_xy is not None:
-            ny, nx = signal_e.shape[-2:]
-            blocks = sliding_window_view(a, (ny, nx))
-            return blocks[origins_xy[:, 1], origins_xy[:, 0]]
-        return a if rows is None else a[rows, cols]
 
-    lam = np.array(signal_e, dtype=np.float32, copy=True)
-    if effects.background and sensor.background_e_per_px_per_s > 0:
-        lam += np.float32(sensor.background_e_per_px_per_s * exposure_s)
-    if effects.prnu and sensor.prnu_rms > 0:
-        lam *= take(fixed_patterns(sensor).gain)
+    Raises
+    ------
+    ValueError
+        For a window not fully on the detector.
+    """
+    S = np.asarray(signal_e)
+    if origins_xy is None:
+        blocks, org = S.reshape((1,) + S.shape), np.zeros((1, 2), np.int64)
+    else:
+        blocks = S
+        org = np.ascontiguousarray(np.reshape(origins_xy, (-1, 2)), dtype=np.int64)
+    none = np.zeros((0, 0), np.float32)
+    bg = effects.background and sensor.background_e_per_px_per_s > 0
+    gain = fixed_patterns(sensor).gain if effects.prnu and sensor.prnu_rms > 0 else none
     d = dark_map(sensor, dark=effects.dark_current, dsnu=effects.dsnu, hot=effects.hot_pixels)
-    if d is not None:
-        if (not (effects.dsnu and sensor.dsnu_rms_e_per_s > 0)
-                and not (effects.hot_pixels and sensor.hot_pixel_fraction > 0)):
-            lam += np.float32(sensor.dark_current_e_per_s * exposure_s)  # uniform
-        else:
-            lam += take(d) * np.float32(exposure_s)
+    uniform = d is not None and not (effects.dsnu and sensor.dsnu_rms_e_per_s > 0) and not (
+        effects.hot_pixels and sensor.hot_pixel_fraction > 0)
+    lam = np.empty(S.shape, np.float32)
+    _charge(np.ascontiguousarray(blocks), org, sensor.height_px, sensor.width_px,
+            np.float32(sensor.background_e_per_px_per_s * exposure_s), bg, gain,
+            none if d is None or uniform else d, np.float32(exposure_s),
+            np.float32(sensor.dark_current_e_per_s * exposure_s), uniform,
+            lam.reshape(blocks.shape))
     return lam
 
 
@@ -221,19 +258,50 @@ def standard_normal(rng: np.random.Generator, shape) -> np.ndarray:
     w = rng.bit_generator.random_raw(h).view(np.uint32)
     out = np.empty(2 * h, dtype=np.float32)
     a, r = out[:h], out[h:]
-    r[:] = w[:h]
-    r += np.float32(0.5)
-    r *= np.float32(2.0 ** -32)
-    np.log(r, out=r)
-    r *= np.float32(-2.0)
-    np.sqrt(r, out=r)
-    a[:] = w[h:]
-    a *= np.float32(2 * math.pi * 2.0 ** -32)
+    _uniforms(w, r, a)  # u1 into r, 2 pi u2 into a
+    np.log(r, out=r)  # numpy's vectorised float32 log, sin, cos
+    _radius(r)
     s = np.sin(a)
     np.cos(a, out=a)
-    a *= r
-    r *= s
+    _times_radius(a, r, s)
     return out[:n].reshape(shape)
+
+
+@njit(cache=True, fastmath=False)
+def _uniforms(w, r, a):
+    """Compiled, for :func:`standard_normal`: r = (w[:h] + 1/2) 2^-32, a = 2 pi w[h:] 2^-32 (float32)."""
+    h = np.uint64(r.shape[0])
+    for i in range(h):
+        r[i] = (np.float32(w[i]) + np.float32(0.5)) * np.float32(2.0 ** -32)
+        a[i] = np.float32(w[h + i]) * np.float32(2 * math.pi * 2.0 ** -32)
+
+
+@njit(cache=True, fastmath=False)
+def _radius(r):
+    """Compiled, in place: r = sqrt(-2 r) (float32)."""
+    for i in range(np.uint64(r.shape[0])):
+        r[i] = np.sqrt(r[i] * np.float32(-2.0))
+
+
+@njit(cache=True, fastmath=False)
+def _times_radius(a, r, s):
+    """Compiled, in place: (a, r) = (a r, s r): the normal pairs (float32)."""
+    for i in range(np.uint64(r.shape[0])):
+        a[i] *= r[i]
+        r[i] *= s[i]
+
+
+@njit(cache=True, fastmath=False)
+def _normal_charge(lam, s2, whole, z):
+    """Compiled, in place: z = z sqrt(lam + s2) + lam (float32), rounded and >= 0 if ``whole``.
+
+    The float32 operations of numpy's ``sd = lam + s2; sqrt(sd); z *= sd; z += lam``.
+    """
+    for i in range(np.uint64(z.shape[0])):
+        v = z[i] * np.sqrt(lam[i] + s2) + lam[i]
+        if whole:
+            v = max(np.rint(v), np.float32(0.0))
+        z[i] = v
 
 
 def shot_and_read(lam: np.ndarray, sensor: Sensor, *, effects: DetectorEffects,
@@ -267,13 +335,8 @@ def shot_and_read(lam: np.ndarray, sensor: Sensor, *, effects: DetectorEffects,
     out = standard_normal(rng, lam.shape)
     if exact is not None and exact.size and sr > 0:
         z = out.reshape(-1)[exact]  # a copy: the exact pixels' own variates
-    sd = lam + np.float32(sr * sr)
-    np.sqrt(sd, out=sd)
-    out *= sd
-    out += lam
-    if sr == 0:
-        np.rint(out, out=out)
-        np.maximum(out, 0.0, out=out)
+    _normal_charge(np.ascontiguousarray(lam).reshape(-1), np.float32(sr * sr), sr == 0,
+                   out.reshape(-1))
     if exact is not None and exact.size:
         e = rng.poisson(lam.reshape(-1)[exact]).astype(np.float32)
         if sr > 0:

@@ -29,12 +29,12 @@ from numpy.lib.stride_tricks import sliding_window_view
 from scipy.special import ndtr
 
 from sim.attitude import AngularMotion, propagate
-from sim.camera import project
+from sim.camera import project_rotated
 from sim.sensor import Sensor
 
-__all__ = ["Paths", "positions", "sample_paths", "substep_count", "path_substeps", "draw_paths",
-           "accumulate", "fast_ndtr", "profiles", "profile_table", "span_profiles", "PHASES",
-           "NSIGMA"]
+__all__ = ["Paths", "positions", "sample_paths", "substep_times", "substep_count", "path_substeps",
+           "draw_paths", "accumulate", "fast_ndtr", "profiles", "profile_table", "table_reach_px",
+           "PHASES", "NSIGMA"]
 
 log = logging.getLogger(__name__)
 
@@ -62,10 +62,7 @@ def positions(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion, sens
               t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pixel positions (n, len(t)) of ICRS unit vectors at times ``t_s``."""
     t_s = np.atleast_1d(np.asarray(t_s, dtype=float))
-    Cs = propagate(C_mid, motion, t_s)  # (K, 3, 3)
-    u = np.asarray(u_icrs, dtype=float).reshape(-1, 3)
-    s = (u @ Cs.reshape(-1, 3).T).reshape(len(u), len(t_s), 3)  # s[n, k] = Cs[k] @ u[n]
-    return project(sensor, s)
+    return project_rotated(sensor, u_icrs, propagate(C_mid, motion, t_s))
 
 
 def substep_count(longest_px: float, sensor: Sensor, *, max_step_px: float | None = None) -> int:
@@ -86,6 +83,12 @@ def path_substeps(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion, 
     seg = seg[np.isfinite(seg)]
     longest = float(seg.max()) if seg.size else 0.0
     return substep_count(longest, sensor, max_step_px=max_step_px)
+
+
+def substep_times(t_lo_s: float, t_hi_s: float, k: int) -> tuple[np.ndarray, float]:
+    """Centres (k,) and duration of the k equal sub-steps of [t_lo_s, t_hi_s] (midpoint rule)."""
+    dt = (t_hi_s - t_lo_s) / k
+    return t_lo_s + (np.arange(k) + 0.5) * dt, dt
 
 
 def sample_paths(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion, sensor: Sensor,
@@ -109,15 +112,13 @@ def sample_paths(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion, s
         K itself (then ``max_step_px`` is not used): the tracking-window path
         takes the K of the whole frame's stars.
     """
-    span = t_hi_s - t_lo_s
     u = np.asarray(u_icrs, dtype=float).reshape(-1, 3)
     if substeps is not None:
         k = int(substeps)
     else:
         k = path_substeps(u, C_mid, motion, sensor, t_lo_s=t_lo_s, t_hi_s=t_hi_s,
                           max_step_px=max_step_px)
-    dt = span / k
-    t = t_lo_s + (np.arange(k) + 0.5) * dt
+    t, dt = substep_times(t_lo_s, t_hi_s, k)
     x, y = positions(u, C_mid, motion, sensor, t)
     log.debug("smear: %d stars, %d sub-steps", len(u), k)
     return Paths(t_s=t, dt_s=dt, x_px=x, y_px=y)
@@ -154,10 +155,15 @@ _TAB_NSIGMA = 8.5
 _CACHE_MAX_PX = 512
 
 
+def table_reach_px(sigma_px: float) -> int:
+    """J: the tabulated profiles are exactly zero at offsets beyond +-J px from the spot."""
+    return int(math.ceil(_TAB_NSIGMA * sigma_px)) + 1
+
+
 def _table(sigma_px: float, npx: int, integrated: bool, dtype) -> tuple[np.ndarray, np.ndarray]:
     """Value and slope tables (PHASES + 1, 2 npx - 1); see :func:`profile_table`."""
     M = PHASES
-    J = int(math.ceil(_TAB_NSIGMA * sigma_px)) + 1
+    J = table_reach_px(sigma_px)
     o = np.arange(-J, J + 1, dtype=float)
     ph = np.arange(M + 1, dtype=float) / M
     d = o[None, :] - ph[:, None]  # pixel centre minus spot centre
@@ -239,78 +245,6 @@ def profiles(d_px: np.ndarray, npx: int, sigma_px: float, *, integrated: bool = 
     s *= t.astype(dtype)[..., None]
     out += s
     return out
-
-
-#: Widest run of pixels :func:`span_profiles` reads from one table row (longer spans are split).
-_SPAN_BLOCK_PX = 24
-
-
-@functools.lru_cache(maxsize=4)
-def _span_tables(sigma_px: float, w: int, integrated: bool):
-    """Row tables of :func:`span_profiles`: every run of ``w`` columns of :func:`_table`.
-
-    Returns (value, slope, J, S): value / slope (PHASES + 1) * S rows of ``w``
-    float32, row ``p * S + s`` holding the weights of pixel offsets
-    ``s - (J + w) ... s - (J + w) + w - 1`` at phase p / PHASES.  The numbers
-    are those of :func:`profile_table` (same computation, zero beyond J px).
-    About 7 MB each for w = 20 and sigma ~ 1 px (cached: a few sizes per run).
-    """
-    J = int(math.ceil(_TAB_NSIGMA * sigma_px)) + 1
-    val, slope = _table(sigma_px, J + w + 1, integrated, np.dtype(np.float32))
-    out = []
-    for a in (val, slope):
-        rows = np.ascontiguousarray(sliding_window_view(a, w, axis=1)).reshape(-1, w)
-        rows.setflags(write=False)
-        out.append(rows)
-    S = 2 * J + w + 2
-    assert out[0].shape[0] == (PHASES + 1) * S
-    return out[0], out[1], J, S
-
-
-def span_profiles(d_px: np.ndarray, npx: int, sigma_px: float, *,
-                  integrated: bool = True) -> np.ndarray:
-    """1-D profiles over the pixels 0 .. npx - 1 of spots at *any* ``d_px`` (float32).
-
-    The numbers of :func:`profiles` (the same tables, phases and float32
-    interpolation, so bitwise equal where both apply), but the spot may lie
-    anywhere, inside or outside the span: used for the pixels of a tracking
-    window, where a star's centre can be off the window.  One ``take`` of a
-    contiguous table row per spot and run of at most 24 pixels.
-
-    Parameters
-    ----------
-    d_px : (...) array
-        Spot centres in span coordinates (pixel centres at 0, 1, ...), finite.
-    npx : int
-    sigma_px : float
-    integrated : bool
-
-    Returns
-    -------
-    (..., npx) float32 array
-    """
-    d = np.asarray(d_px, dtype=float)
-    nb = -(-npx // _SPAN_BLOCK_PX)
-    w = -(-npx // nb)
-    tv, ts, J, S = _span_tables(float(sigma_px), int(w), bool(integrated))
-    m = np.floor(d)
-    q = d - m
-    q *= PHASES
-    p = np.minimum(q.astype(np.intp), PHASES - 1)
-    t = (q - p).astype(np.float32)
-    # first pixel of block b has offset b w - m from the spot; offsets beyond +-J are zeros
-    s = (J + w) - m.astype(np.intp)
-    if nb > 1:
-        s = s[..., None] + w * np.arange(nb)
-        p, t = p[..., None], t[..., None]
-    np.clip(s, 0, S - 1, out=s)
-    f = (p * S + s).reshape(-1)
-    out = tv.take(f, axis=0)
-    sl = ts.take(f, axis=0)
-    sl *= np.broadcast_to(t, s.shape).reshape(-1, 1)
-    out += sl
-    out = out.reshape(d.shape + (nb * w,))
-    return out if nb * w == npx else out[..., :npx]
 
 
 def _row_weights(rows: np.ndarray, t_s: np.ndarray, dt_s: float, *, exposure_s: float,

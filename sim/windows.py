@@ -8,17 +8,20 @@ requested centres were kept).
 
 Star signal: the same spot model as the full frame (the sub-stepped path of
 :func:`sim.smear.sample_paths`, the tabulated pixel-integrated profiles of
-:mod:`sim.smear`), but evaluated only on the window pixels.  For every
+:mod:`sim.smear`), but evaluated only on the window pixels, by the compiled
+kernels of :mod:`sim._window_kernels`.  Every star whose path (ends and
+middle, grown by 6 sigma + 2 px) comes near a window is a candidate; its
+sub-step pixels are those of :func:`sim.smear.positions`.  For every
 (star, window) pair whose spot box (+-6 sigma around the path, as in the
 full frame) meets the window, each sub-step's x and y profiles are taken
-over the window's N columns and N rows (:func:`sim.smear.span_profiles`,
-the very numbers of the full frame's tables), and the pair's patch is
-``sum_k gy_k (x) gx_k`` = one float64 matrix product (the pairs of a window
-summed in the same product).  The sub-step count K is the full frame's (the
+over the columns and rows of the box inside the window (the very numbers of
+the full frame's tables), and the pair's patch is ``sum_k gy_k (x) gx_k`` =
+one float64 matrix product.  The sub-step count K is the full frame's (the
 longest path of all the scene's stars).  Differences from the crop of a full
-frame: rounding, and the far tails beyond a star's box (< 3e-9 of its flux per
-pixel, which the crop sets to 0) -- within 1e-6 of the peak, tested in
-tests/test_render_windows.py.
+frame: rounding, and the far tails at more than 6 sigma from a star's path
+(< 3e-9 of its flux per pixel), which the window leaves out beyond the star's
+own box and the crop beyond the (common, larger) box of the full frame --
+within 1e-6 of the peak, tested in tests/test_render_windows.py.
 
 Negligible pairs are skipped: a pair whose total signal in the window is
 bounded (Gaussian tail of the gap between the path and the window) below
@@ -28,8 +31,8 @@ per pixel; tested in tests/test_render_windows.py).
 Noise: :mod:`sim.noise` applied per window pixel, with the fixed patterns
 (PRNU, DSNU, hot pixels) taken at the window's detector coordinates.  Shot
 and read noise are independent per pixel, so a window equals the crop of a
-full frame in distribution; overlapping windows get independent noise in
-their shared pixels (a crop would share it).  Cosmic rays are drawn for the
+full frame in distribution (tested in tests/test_noise.py); overlapping
+windows get independent noise in their shared pixels (a crop would share it).  Cosmic rays are drawn for the
 total window area and clipped to the window they start in.
 
 Truth (``WindowStack.truth``): the stars whose spot box meets a window, as
@@ -41,11 +44,14 @@ pixels does not pay for it.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 
 import numpy as np
-from scipy.special import ndtr
 
+from sim._window_kernels import draw_pairs, near_windows, origins_on_detector, window_pairs
 from sim.adc import quantize
+from sim.attitude import propagate
+from sim.camera import camera_constants
 from sim.errors import StarsmearError
 from sim.frame import empty_truth
 from sim.noise import DetectorEffects, cosmic_charge, expected_charge, shot_and_read
@@ -60,10 +66,10 @@ from sim.smear import (
     _row_weights,
     draw_paths,
     path_substeps,
-    positions,
-    sample_paths,
-    span_profiles,
+    profile_table,
     substep_count,
+    substep_times,
+    table_reach_px,
 )
 
 __all__ = ["WindowStack", "render_windows", "window_origins", "NEGLIGIBLE_E"]
@@ -72,8 +78,6 @@ log = logging.getLogger(__name__)
 
 #: A (star, window) pair whose signal in the window is provably below this (electrons) is skipped.
 NEGLIGIBLE_E = 1e-3
-#: Largest number of profile values (pairs x sub-steps x N, per axis) evaluated at once.
-_MAX_VALUES = 1_000_000
 
 
 class WindowStack:
@@ -106,11 +110,8 @@ class WindowStack:
 
 def window_origins(centres_xy, size_px: int, sensor: Sensor) -> tuple[np.ndarray, np.ndarray]:
     """Origins (m, 2) of the windows fully on the detector, and their indices."""
-    c = np.asarray(centres_xy, dtype=float).reshape(-1, 2)
-    org = np.floor(c - (size_px - 1) / 2 + 0.5).astype(np.int64)
-    ok = (np.all(np.isfinite(c), axis=1) & (org[:, 0] >= 0) & (org[:, 1] >= 0)
-          & (org[:, 0] + size_px <= sensor.width_px) & (org[:, 1] + size_px <= sensor.height_px))
-    return org[ok], np.flatnonzero(ok)
+    c = np.ascontiguousarray(np.reshape(centres_xy, (-1, 2)), dtype=float)
+    return origins_on_detector(c, int(size_px), sensor.width_px, sensor.height_px)
 
 
 def render_windows(scene: Scene, sensor: Sensor, centres_xy, size_px: int, *, rng=None,
@@ -145,57 +146,12 @@ def render_windows(scene: Scene, sensor: Sensor, centres_xy, size_px: int, *, rn
     return WindowStack(pixels=pixels, origins_xy=org, index=index, truth=truth)
 
 
-#: Cell size (px) of the coverage grid of :func:`_near_windows`.
-_CELL_PX = 8.0
-
-
-def _near_windows(lox, hix, loy, hiy, org: np.ndarray, N: int, sensor: Sensor) -> np.ndarray:
-    """Indices of (a superset of) the boxes [lox, hix] x [loy, hiy] that meet a window.
-
-    A box meets window w iff its centre lies in w's pixel area grown by the
-    box's half sizes; the windows grown by the largest half sizes are painted
-    on a grid of 8 px cells (a 2-D difference array and two cumulative sums),
-    and each box's centre is looked up: a few false candidates, no misses.
-    Boxes with NaN never meet a window; boxes larger than a quarter of the
-    detector are always candidates.
-    """
-    cx, cy = 0.5 * (lox + hix), 0.5 * (loy + hiy)
-    hx, hy = 0.5 * (hix - lox), 0.5 * (hiy - loy)
-    W, H = sensor.width_px, sensor.height_px
-    lim = 0.25 * max(W, H)
-    with np.errstate(invalid="ignore"):
-        small = (hx < lim) & (hy < lim) & np.isfinite(cx) & np.isfinite(cy)
-        big = ~small & np.isfinite(hx + hy + cx + cy)
-    if not small.any():
-        return np.flatnonzero(big)
-    ax, ay = float(hx[small].max()), float(hy[small].max())
-    g = 1.0 / _CELL_PX
-    ncx = int((W + N + 2 * ax) * g) + 4
-    ncy = int((H + N + 2 * ay) * g) + 4
-    fx, fy = org[:, 0].astype(float), org[:, 1].astype(float)
-    # grown window x in [fx - 1/2 - ax, fx + N - 1/2 + ax], cells offset by 1 (and clipped)
-    i0 = np.clip(np.floor((fx - 0.5 - ax) * g) + 1, 0, ncx - 1)
-    i1 = np.clip(np.floor((fx + (N - 0.5) + ax) * g) + 2, 0, ncx)
-    j0 = np.clip(np.floor((fy - 0.5 - ay) * g) + 1, 0, ncy - 1)
-    j1 = np.clip(np.floor((fy + (N - 0.5) + ay) * g) + 2, 0, ncy)  # exclusive
-    # each grown window: +1 at its first cell and -1 past its last in each of its cell rows
-    rows = j0[:, None] + np.arange(int((N + 2 * ay) * g) + 3)
-    rows = np.where(rows < j1[:, None], rows, ncy) * (ncx + 1)  # unused rows: a spare row
-    ends = np.concatenate([rows + i0[:, None], rows + i1[:, None]]).astype(np.intp).reshape(-1)
-    sign = np.repeat(np.array([1.0, -1.0]), ends.size // 2)
-    cover = np.bincount(ends, weights=sign, minlength=(ncy + 1) * (ncx + 1))
-    cover = cover.astype(np.int32).reshape(ncy + 1, ncx + 1).cumsum(axis=1)
-    with np.errstate(invalid="ignore"):
-        sx = np.clip(np.floor(cx * g) + 1, 0, ncx - 1)
-        sy = np.clip(np.floor(cy * g) + 1, 0, ncy - 1)
-    sx[~small] = 0
-    sy[~small] = 0
-    near = (cover.reshape(-1)[(sy * (ncx + 1) + sx).astype(np.intp)] > 0) & small
-    return np.flatnonzero(near | big)
+#: Cell size (px) of the coverage grid of :func:`sim._window_kernels.near_windows`.
+_CELL_PX = 16
 
 
 def window_signal(scene: Scene, sensor: Sensor, org: np.ndarray, N: int, *,
-                  integrated: bool = True):
+                  integrated: bool = True) -> tuple[np.ndarray, Callable[[], np.ndarray]]:
     """Expected star electrons (m, N, N) float64 in the windows at ``org``, and the truth.
 
     Candidates: the stars whose path (ends and middle, +- 6 sigma + 2 px)
@@ -208,6 +164,7 @@ def window_signal(scene: Scene, sensor: Sensor, org: np.ndarray, N: int, *,
     The truth is returned as a function (evaluated by :class:`WindowStack` on
     first access).
     """
+    org = np.ascontiguousarray(np.reshape(org, (-1, 2)), dtype=np.int64)
     m = len(org)
     stack = np.zeros((m, N, N))
     st = scene.stars
@@ -218,43 +175,29 @@ def window_signal(scene: Scene, sensor: Sensor, org: np.ndarray, N: int, *,
     R = (sensor.height_px - 1) / 2 * tr
     t_lo, t_hi = -T / 2 - R, T / 2 + R
     motion = scene.motion
-    xs, ys = positions(st.u_icrs, scene.attitude, motion, sensor, np.array([t_lo, 0.0, t_hi]))
-    x0, x1, x2 = xs.T
-    y0, y1, y2 = ys.T
-    if motion.is_constant:
-        seg = np.hypot(x1 - x0, y1 - y0) + np.hypot(x2 - x1, y2 - y1)
-        seg = seg[np.isfinite(seg)]
-        K = substep_count(float(seg.max()) if seg.size else 0.0, sensor)
-    else:
-        K = path_substeps(st.u_icrs, scene.attitude, motion, sensor, t_lo_s=t_lo, t_hi_s=t_hi)
-    reach = NSIGMA * sensor.psf_sigma_px + 2.0
-    cand = _near_windows(np.fmin(np.fmin(x0, x1), x2) - reach, np.fmax(np.fmax(x0, x1), x2) + reach,
-                         np.fmin(np.fmin(y0, y1), y2) - reach, np.fmax(np.fmax(y0, y1), y2) + reach,
-                         org, N, sensor)
+    cam = camera_constants(sensor)
+    sigma = sensor.psf_sigma_px
+    Cs = propagate(scene.attitude, motion, np.array([t_lo, 0.0, t_hi]))
+    cand, longest = near_windows(np.ascontiguousarray(st.u_icrs.T, dtype=float), Cs, cam,
+                                 NSIGMA * sigma + 2.0, org, N,
+                                 sensor.width_px, sensor.height_px, _CELL_PX)
     if not len(cand):
         return stack, empty_truth
+    if motion.is_constant:
+        K = substep_count(longest, sensor)
+    else:
+        K = path_substeps(st.u_icrs, scene.attitude, motion, sensor, t_lo_s=t_lo, t_hi_s=t_hi)
     u = st.u_icrs[cand]
-    paths = sample_paths(u, scene.attitude, motion, sensor, t_lo_s=t_lo, t_hi_s=t_hi,
-                         substeps=K)
-    x, y = paths.x_px, paths.y_px
-    finite = np.isfinite(x.sum(axis=1) + y.sum(axis=1))
-    if not finite.all():
-        cand, u, x, y = cand[finite], u[finite], x[finite], y[finite]
-        paths = Paths(t_s=paths.t_s, dt_s=paths.dt_s, x_px=x, y_px=y)
+    t_s, dt_s = substep_times(t_lo, t_hi, K)
     flux = star_rates(scene, sensor, cand) * T
     # each star's own box, as in the full frame: +-6 sigma around its sub-step centres
-    sigma = sensor.psf_sigma_px
-    pad = NSIGMA * sigma
-    xlo, xhi = x.min(axis=1), x.max(axis=1)
-    ylo, yhi = y.min(axis=1), y.max(axis=1)
-    fx, fy = org[:, 0].astype(float), org[:, 1].astype(float)
-    ovl = ((np.floor(xlo - pad) <= fx[:, None] + (N - 1)) & (np.ceil(xhi + pad) >= fx[:, None])
-           & (np.floor(ylo - pad) <= fy[:, None] + (N - 1))
-           & (np.ceil(yhi + pad) >= fy[:, None]))  # (m, n)
+    xT, yT, box, wi, si, touch = window_pairs(
+        np.ascontiguousarray(u.T), propagate(scene.attitude, motion, t_s), cam, flux, org, N,
+        NSIGMA * sigma, 0.5 if integrated else 1.0, sigma, NEGLIGIBLE_E)
 
-    def truth():
-        t = np.flatnonzero(ovl.any(axis=0))
-        sub = Paths(t_s=paths.t_s, dt_s=paths.dt_s, x_px=x[t], y_px=y[t])
+    def truth() -> np.ndarray:
+        t = np.flatnonzero(touch)
+        sub = Paths(t_s=t_s, dt_s=dt_s, x_px=xT[:, t].T, y_px=yT[:, t].T)
         patches, px0, py0 = draw_paths(sub, flux[t], sigma, exposure_s=T,
                                        integrated=integrated, row_time_s=tr,
                                        cy_rows=sensor.cy_px)
@@ -262,69 +205,39 @@ def window_signal(scene: Scene, sensor: Sensor, org: np.ndarray, N: int, *,
         lit = peak > 0
         return _truth(scene, sensor, cand[t[lit]], u[t[lit]], flux[t[lit]], peak[lit])
 
-    wi, si = np.nonzero(ovl)  # sorted by window
-    # skip pairs whose whole signal in the window is provably negligible: per sub-step the
-    # spot's mass in the window is at most Phi(-gap_x / sigma) Phi(-gap_y / sigma), the gaps
-    # from the path's bounding box to the window's pixel edges (less 1/2 px for point sampling)
-    slack = 0.5 if integrated else 1.0
-    gx = np.maximum(np.maximum(fx[wi] - slack - xhi[si], xlo[si] - (fx[wi] + N - 1 + slack)), 0)
-    gy = np.maximum(np.maximum(fy[wi] - slack - yhi[si], ylo[si] - (fy[wi] + N - 1 + slack)), 0)
-    big = flux[si] * ndtr(gx * (-1 / sigma)) * ndtr(gy * (-1 / sigma)) >= NEGLIGIBLE_E
-    if not big.all():
-        wi, si = wi[big], si[big]
     if len(wi):
-        _draw_pairs(stack, x, y, paths, flux, si, wi, org, N, sigma=sigma, exposure_s=T,
-                    integrated=integrated, row_time_s=tr, cy_rows=sensor.cy_px)
+        _draw(stack, xT, yT, box, flux, wi, si, org, t_s=t_s, dt_s=dt_s, sigma=sigma,
+              exposure_s=T, integrated=integrated, row_time_s=tr, cy_rows=sensor.cy_px)
     return stack, truth
 
 
-def _draw_pairs(stack, x, y, paths, flux, si, wi, org, N, *, sigma, exposure_s, integrated,
-                row_time_s, cy_rows):
-    """Add the spots of the (star si, window wi) pairs (sorted by window) into ``stack``.
+def _draw(stack: np.ndarray, xT: np.ndarray, yT: np.ndarray, box: np.ndarray, flux: np.ndarray,
+          wi: np.ndarray, si: np.ndarray, org: np.ndarray, *, t_s: np.ndarray, dt_s: float,
+          sigma: float, exposure_s: float, integrated: bool, row_time_s: float,
+          cy_rows: float) -> None:
+    """Add into the windows ``wi`` of ``stack`` the spots of their stars ``si`` in their ``box``.
 
-    The pairs are grouped by how many share a window (c); the windows of a
-    group are one batched product (n_c, N, c K) @ (n_c, c K, N), which also
-    sums their stars.  Profiles of at most ``_MAX_VALUES`` values at a time.
+    ``xT, yT`` (K, n): the stars' sub-step pixels at times ``t_s`` (steps of
+    ``dt_s``).  Profiles from the float32 tables of
+    :func:`sim.smear.profile_table`, or evaluated directly in float64 for
+    paths of at most 4 sub-steps, as in the full frame
+    (:func:`sim.smear.draw_paths`); the sums over the sub-steps are
+    :func:`sim._window_kernels.draw_pairs`.
     """
-    K = x.shape[1]
-    p = len(si)
-    first = np.flatnonzero(np.r_[True, wi[1:] != wi[:-1]])
-    count = np.diff(np.r_[first, p])
-    if count.max() > 1:  # order the pairs by (count, window, star)
-        order = np.argsort(np.repeat(count, count), kind="stable")
-        si, wi = si[order], wi[order]
-    rolling = row_time_s > 0
-    direct = K <= _DIRECT_MAX_SUBSTEPS
-
-    def factors(sl):  # (pairs, K, N) float64: scaled y profiles, x profiles
-        s, w = si[sl], wi[sl]
-        n = len(s)
-        d = np.concatenate([x[s] - org[w, 0, None], y[s] - org[w, 1, None]])  # x, then y
-        if direct:
-            g = _direct_profiles(d, N, sigma, integrated)
-        else:
-            g = span_profiles(d, N, sigma, integrated=integrated)
-        gx, gy = g[:n], g[n:]
-        if rolling:
-            rows = org[w, 1, None] + np.arange(N)[None, :]
-            gy = gy * _row_weights(rows, paths.t_s, paths.dt_s, exposure_s=exposure_s,
-                                   row_time_s=row_time_s, cy_rows=cy_rows)
-            scale = flux[s]
-        else:
-            scale = flux[s] * (paths.dt_s / exposure_s if exposure_s > 0 else 1.0 / K)
-        return (np.multiply(gy, scale[:, None, None], dtype=np.float64),
-                np.asarray(gx, dtype=np.float64))
-
-    cap = max(1, _MAX_VALUES // (K * N))  # pairs per evaluation
-    whole = factors(slice(None)) if p <= cap else None
-    a = 0
-    for c in np.unique(count):
-        nw_all = int(np.count_nonzero(count == c))
-        step = nw_all if whole is not None else max(1, cap // c)
-        for j in range(0, nw_all, step):
-            nw = min(step, nw_all - j)
-            sl = slice(a, a + nw * c)
-            gy, gx = (whole[0][sl], whole[1][sl]) if whole is not None else factors(sl)
-            stack[wi[sl][::c]] = np.matmul(gy.reshape(nw, c * K, N).transpose(0, 2, 1),
-                                           gx.reshape(nw, c * K, N))
-            a += nw * c
+    K = len(t_s)
+    N = stack.shape[1]
+    if row_time_s > 0:
+        scale = flux
+        rw = _row_weights(org[:, 1, None] + np.arange(N), t_s, dt_s, exposure_s=exposure_s,
+                          row_time_s=row_time_s, cy_rows=cy_rows)
+    else:
+        scale = flux * (dt_s / exposure_s if exposure_s > 0 else 1.0 / K)
+        rw = np.empty((0, K, N))
+    if K <= _DIRECT_MAX_SUBSTEPS:
+        gxd = _direct_profiles(xT[:, si].T - org[wi, 0, None], N, sigma, integrated)
+        gyd = _direct_profiles(yT[:, si].T - org[wi, 1, None], N, sigma, integrated)
+    else:
+        gxd = gyd = np.empty((0, K, N))
+    J = table_reach_px(sigma)
+    val, slope = profile_table(sigma, J + N + 1, integrated=integrated)
+    draw_pairs(stack, xT, yT, box, org, wi, si, scale, val, slope, J, gxd, gyd, rw)

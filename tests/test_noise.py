@@ -123,6 +123,26 @@ def test_windows_equal_crops_of_the_full_frame():
         np.testing.assert_array_equal(wn.pixels[k], fr[oy:oy + 21, ox:ox + 21])
 
 
+def test_noisy_windows_are_distributed_as_crops_of_the_full_frame():
+    # every effect on, hot pixels too: per pixel, the grey levels of the windows and of the
+    # full frame's crops over independent seeds have the same mean and the same variance
+    s = dataclasses.replace(Sensor(), hot_pixel_fraction=0.01)
+    rng = np.random.default_rng(12)  # seed 12: fixes the star layout
+    x, y = rng.uniform(30, 990, 30), rng.uniform(30, 990, 30)
+    sc = Scene.from_pixels(x, y, sensor=s, exposure_s=0.05,
+                           flux_e_per_s=2e5 * 10 ** rng.uniform(-2, 0.5, 30),
+                           motion=AngularMotion.constant(np.radians([2.6, 1.5, 0.0])))
+    n, c = 40, np.c_[x, y]
+    org = render_windows(sc, s, c, 21, ideal=True).origins_xy
+    win = np.array([render_windows(sc, s, c, 21, rng=k).pixels for k in range(n)], float)
+    crop = np.array([[fr[oy:oy + 21, ox:ox + 21] for ox, oy in org]
+                     for fr in (render(sc, s, rng=1000 + k).pixels for k in range(n))], float)
+    vw, vc = win.var(0, ddof=1), crop.var(0, ddof=1)
+    z = (win.mean(0) - crop.mean(0)) / np.sqrt((vw + vc) / n)  # ~N(0, 1), 13,000 pixels
+    assert abs(z.mean()) < 0.05 and 0.93 < z.std() < 1.1
+    assert abs(np.log(vw / vc).mean()) < 0.02  # log F(39, 39): mean 0, sd 0.3 per pixel
+
+
 def test_box_muller_normals():
     from scipy import stats
 

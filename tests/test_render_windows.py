@@ -4,14 +4,16 @@ import dataclasses
 
 import numpy as np
 import pytest
+from numba import njit
 from scipy.special import ndtr
 
+from sim._window_kernels import _profiles
 from sim.attitude import AngularMotion
 from sim.noise import DetectorEffects
 from sim.render import render
 from sim.scene import Scene
 from sim.sensor import Sensor
-from sim.smear import NSIGMA, profiles, span_profiles
+from sim.smear import NSIGMA, profile_table, profiles, table_reach_px
 from sim.windows import NEGLIGIBLE_E, render_windows
 
 OFF = DetectorEffects.none()  # ideal + no background: the expected star electrons only
@@ -96,14 +98,15 @@ def test_negligible_pairs_are_skipped_below_the_bound():
     crop = full[oy:oy + N, ox:ox + N]
     assert len(w.truth) == 2
     assert abs(w.pixels[0].sum(dtype=float) - crop.sum()) <= NEGLIGIBLE_E
-    # brighter, the same star is drawn: the window is the crop again, but for the far tail
-    # beyond the star's box (< 3e-9 of its flux per pixel), which the crop sets to 0
-    F = 1e9 * 0.05
+    # brighter, the same star is drawn, in its own box as in the full frame: the window is the
+    # crop (the far tail beyond the box, < 3e-9 of its flux per pixel, is 0 in both)
+    faint = w.pixels[0].sum(dtype=float)
     sc = dataclasses.replace(sc, flux_e_per_s=np.array([1e4, 1e9]))
     w = render_windows(sc, s, [[500.0, 500.0]], N, ideal=True, effects=OFF)
     full = render(sc, s, ideal=True, effects=OFF).pixels.astype(float)
-    d = w.pixels[0] - full[oy:oy + N, ox:ox + N]
-    assert 0 < d.sum() and np.abs(d).max() < 3e-9 * F
+    crop = full[oy:oy + N, ox:ox + N]
+    assert w.pixels[0].sum(dtype=float) > faint + 0.1  # the edge of the bright star is drawn
+    assert np.abs(w.pixels[0] - crop).max() <= 1e-6 * crop.max()
 
 
 def test_windows_same_seed_same_bytes():
@@ -117,7 +120,26 @@ def test_windows_same_seed_same_bytes():
     assert a.tobytes() != render_windows(sc, s, c, 20, rng=8).pixels.tobytes()
 
 
-def test_span_profiles_anywhere_and_bitwise_the_box_profiles():
+@njit
+def _kernel_profiles(d, npx, val, slope, J, out):
+    n = d.shape[0]
+    _profiles(out, d, n, npx, val.reshape(-1), slope.reshape(-1), val.shape[1], J, 1.0,
+              np.empty(n, np.uint64), np.empty(n, np.float32))
+
+
+def _span_profiles(d, npx, sigma, integrated=True):
+    """The window kernel's profiles over pixels 0 .. npx - 1 of spots at ``d`` (float32).
+
+    From the tables of a wider span (as for a star's box inside a window).
+    """
+    J = table_reach_px(sigma)
+    val, slope = profile_table(sigma, J + npx + 4, integrated=integrated)
+    out = np.empty(d.size * npx, np.float32)
+    _kernel_profiles(d.reshape(-1), npx, val, slope, J, out)
+    return out.reshape(d.shape + (npx,))
+
+
+def test_window_profiles_anywhere_and_bitwise_the_box_profiles():
     from sim.smear import _direct_profiles
 
     sig = Sensor().psf_sigma_px
@@ -126,20 +148,8 @@ def test_span_profiles_anywhere_and_bitwise_the_box_profiles():
         d = rng.uniform(-30, npx + 30, (20, 30))
         for integrated in (True, False):
             ref = _direct_profiles(d, npx, sig, integrated)
-            got = span_profiles(d, npx, sig, integrated=integrated)
-            assert got.shape == ref.shape and got.dtype == np.float32
+            got = _span_profiles(d, npx, sig, integrated=integrated)
+            assert got.shape == ref.shape
             assert np.abs(got - ref).max() < 2e-7 * ref.max(initial=0.1)
     d = rng.uniform(NSIGMA * sig, 23 - 1 - NSIGMA * sig, (20, 30))
-    assert np.array_equal(span_profiles(d, 23, sig), profiles(d, 23, sig))
-
-
-def test_chunked_drawing_gives_the_same_windows(monkeypatch):
-    import sim.windows
-
-    s = Sensor()
-    sc, x, y = _scene(s, rate_deg=[2.6, 1.5, 0.0])
-    centres = np.r_[np.c_[x, y], np.c_[x + 9.0, y - 7.0]]
-    a = render_windows(sc, s, centres, 21, ideal=True, effects=OFF).pixels
-    monkeypatch.setattr(sim.windows, "_MAX_VALUES", 1)  # one window's pairs at a time
-    b = render_windows(sc, s, centres, 21, ideal=True, effects=OFF).pixels
-    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
+    assert np.array_equal(_span_profiles(d, 23, sig), profiles(d, 23, sig))
