@@ -9,19 +9,32 @@ them on the whole frame:
    the frame (a coarse mesh, bilinearly interpolated where needed) and one
    robust sigma (1.4826 MAD of the subsample, refined) for the frame.
 2. **Coarse matched filter** on the 2 x 2-binned frame (the 2 x 2 mean,
-   one ``cv2.filter2D`` whose ``delta`` removes the median background; the
-   frame is extended by reflection) with the unit-norm expected streak
-   (eq 4 in closed form, spots pixel-integrated: sigma^2 + 1/12, binned the
-   same way, cropped to its support): 1/16 of the cost of the
-   full-resolution filter for ~10 % of the SNR, so it thresholds at
-   ``coarse_snr_frac * snr_min`` (after the background mesh, at the
-   candidates only).
+   transposed if the streak runs closer to the x axis, less the
+   interpolated mesh, extended by reflection), separable in coordinates
+   sheared along the streak (:func:`line_filter_tables`,
+   :func:`extract._fullframe_kernels.line_filter`): each row is correlated
+   with the streak's cut along a row (a Gaussian shifted by the line's
+   sub-pixel offset in that row), the filtered rows are summed along the
+   streak's digital line with its flux per row (a flat part, as a
+   difference of running sums along the lines, plus a few end taps).  The
+   template is the straight streak (eq 4, spots pixel-integrated:
+   sigma^2 + 1/12, binned), unit norm, with no staircase; its cost per
+   pixel does not grow with the streak length (a 2-D filter's grows with
+   L^2: at 10 deg/s, 25 px streaks, ``cv2.filter2D`` took OpenCV's DFT
+   path).  Each row is filtered at two phases half a pixel apart across
+   the streak and the better kept, so that a streak between two samples is
+   not missed: the coarse response reaches 0.90-0.93 of the
+   full-resolution matched filter's SNR on average at 3-10 deg/s (0.86 at
+   worst), 0.83 for a static spot, so it thresholds at
+   ``coarse_snr_frac * snr_min``.
 3. **Candidates**: the maxima of the coarse response within a small square
    with at least ``min_area_px`` coarse pixels above the threshold in their
-   5 x 5 (a lone one is a hot pixel or a cosmic-ray hit), in one scan.  No
+   5 x 5 (a lone one is a hot pixel or a cosmic-ray hit), in one scan that
+   skips the blocks of sky whose maximum (from the filter) is below it.  No
    connected-component pass.
 4. **Full resolution, on a patch around each candidate** (a compiled
-   correlation per patch; the wide grids of bright stars in one
+   correlation per patch over the streak's band of taps, those far from it,
+   < 1e-7 of its energy, dropped; the wide grids of bright stars in one
    ``cv2.matchTemplate``; beyond the frame edge the patch holds the
    background and the response is divided by the template's norm inside the
    frame, so a streak cut by the edge is found, unbiased, and flagged
@@ -29,34 +42,44 @@ them on the whole frame:
    maximum with SNR >= ``snr_min`` is a star, at the filter's peak refined
    by a least-squares quadratic surface on its 3 x 3 (for a symmetric streak
    the matched filter peaks at the mid-exposure position).  Faint candidates
-   search +-(L/4 + 3) px and climb to a maximum beyond it (twice at most);
+   search +-3 px and climb to a maximum beyond it (twice at most);
    candidates whose coarse response reaches ``peel_snr`` search +-(L + 3)
    px, since their response can hide a fainter star up to a streak length
-   along the streak.
+   along the streak (one such grid per half its radius: the weaker bright
+   candidates within it are merged into the strongest's).  When a wide
+   grid's maximum is a brighter neighbour's response rising to its border,
+   the candidate's own star is the largest local maximum within 3 px of
+   the middle.
 5. **Peeling (deblending)**: the star's response to the filter, tabulated
    (cached per streak) at 1/8 px sub-pixel phases, is subtracted from the
    patch's response and the residual searched again, ``max_peel`` times; a
-   residual maximum must exceed ``snr_min`` plus ``peel_guard`` times what
-   was subtracted there (the template mismatch of a bright star is not a
-   star).  The stars of a patch with several are then fitted again, each
-   with the others subtracted (``refit_sweeps`` times).  No second filtering
-   pass: the peeling works on the responses only.
+   residual maximum must be a local maximum and exceed ``snr_min`` plus
+   ``peel_guard`` times what was subtracted there (the template mismatch of
+   a bright star is not a star).  Then, near the grid's middle and near
+   each bright candidate merged into it where no star was found yet (the
+   grid's maximum was a brighter neighbour), the residual's largest local
+   maximum, with the same guard.  The stars of a patch with several are
+   then fitted again, each with the others subtracted, near where they were
+   (``refit_sweeps`` times).  No second filtering pass: the peeling works
+   on the responses only.
 6. Detections from different patches closer than ``merge_px`` are one star
-   (the first generation, then the higher SNR, wins).
+   (the first generation, then the one nearer its grid's middle, wins: a
+   star near a grid's border is fitted without its neighbours beyond it).
 
-Steps 1, 3, 4 and 5 run in compiled (numba) kernels, one candidate at a
-time (:mod:`extract._fullframe_kernels`, cached on disk: the first call on
-a machine compiles them, ~12 s; a uint16 frame is read as it is, any other
-as float32).
+Steps 1-5 run in compiled (numba) kernels, one candidate at a time
+(:mod:`extract._fullframe_kernels`, cached on disk: the first call on a
+machine compiles them, ~20 s; a uint16 frame is read as it is, any other as
+float32).
 
 The template is the same for the whole frame (the boresight streak of the
 context, ``ctx.blur_px`` of shape (2,)); rotation about the boresight makes
 streaks vary over the field and is not handled (known limitation).  The
-filter tables are built at the first frame of a new streak vector (8-24 ms at
-3-10 deg/s, reported by the bench) and cached.  The result is the extractors'
-structured array (:data:`extract.detections.DETECTION_DTYPE`), one row per
-detection, in frame pixels.  :func:`match_truth` scores detections against a
-frame's truth (recall of guide stars, false alarms).
+filter tables are built at the first frame of a new streak vector (10-50 ms
+at 3-10 deg/s, reported by the bench) and cached.  The result is the
+extractors' structured array (:data:`extract.detections.DETECTION_DTYPE`),
+one row per detection, in frame pixels.
+:func:`extract.matching.match_truth` scores detections against a frame's
+truth (recall of guide stars, false alarms).
 """
 
 from __future__ import annotations
@@ -65,10 +88,12 @@ import functools
 import logging
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.special import erf
 
 from extract import _fullframe_kernels as _kern
 from extract.context import FrameContext
@@ -76,7 +101,8 @@ from extract.detections import FLAG_EDGE, FLAG_SATURATED, empty_detections
 from extract.template import smeared_gaussian
 from sim.errors import StarsmearError
 
-__all__ = ["FullFrameConfig", "detect_streaks", "streak_kernel"]
+__all__ = ["FullFrameConfig", "LineFilter", "detect_streaks", "line_filter_tables",
+           "streak_kernel"]
 
 log = logging.getLogger(__name__)
 
@@ -172,37 +198,128 @@ def _background(img: np.ndarray, tile_px: int):
 
 
 _PHASES = 8   # sub-pixel phases per pixel of the tabulated star responses
+_R_SMALL = 3  # search radius (px) of the faint candidates; a bright one's own star lies within it
+
+
+class LineFilter(NamedTuple):
+    """The coarse matched filter of a straight streak on the 2 x 2-binned frame.
+
+    Attributes
+    ----------
+    transpose : bool
+        The streak runs closer to the x axis than to the y axis: the binned
+        frame is filtered transposed, so that its lines advance row by row.
+    t : float
+        Binned px the streak advances across per row of the (possibly
+        transposed) binned frame, |t| <= 1.
+    sh : float
+        Across profile: sigma (binned px) of the Gaussian cut of the streak
+        along a row.
+    box : float
+        Along profile, its flat part: this weight on rows ``box_rows[0]`` to
+        ``box_rows[1]`` (offsets from the middle row, inclusive); 0: none.
+    box_rows : tuple of int
+    tap_rows : (m,) int64 array
+        Along profile, the rest: row offsets and weights ``tap_w`` (float32).
+    tap_w : (m,) float32 array
+    """
+
+    transpose: bool
+    t: float
+    sh: float
+    box: float
+    box_rows: tuple[int, int]
+    tap_rows: np.ndarray
+    tap_w: np.ndarray
+
+    def along(self) -> tuple[np.ndarray, np.ndarray]:
+        """The along profile (unit L2 norm): row offsets and their weights."""
+        rows = np.concatenate([self.tap_rows, self.box_rows if self.box else []]).astype(int)
+        j = np.arange(rows.min(), rows.max() + 1)
+        w = np.where((j >= self.box_rows[0]) & (j <= self.box_rows[1]), self.box, 0.0)
+        np.add.at(w, self.tap_rows - j[0], self.tap_w)
+        return j, w
+
+
+_BOX_TOL = 0.01   # along weights within this fraction of the largest are the box's
+_BOX_MIN = 6      # rows of the shortest box: it costs two rows' reads and a running sum
+
+
+def line_filter_tables(blur_px: np.ndarray, sigma_px: float) -> LineFilter:
+    """Tables of :func:`extract._fullframe_kernels.line_filter` for a streak on the binned frame.
+
+    Parameters
+    ----------
+    blur_px : (2,) array
+        Streak vector (full-resolution px).
+    sigma_px : float
+        Spot sigma (full-resolution px) of the pixel-integrated frame
+        (sigma^2 + 1/12).
+
+    Returns
+    -------
+    LineFilter
+        The streak advances ``t`` per row along its major axis; the binned
+        spot is a Gaussian of variance ``sigma_px^2 / 4 + 1/16`` (the
+        full-resolution pixel integration and the 2 x 2 mean together are
+        the binned pixel's 1/12), so the streak's flux per row is a box of
+        its extent in rows convolved with that Gaussian, and its cut along
+        a row a Gaussian widened by sqrt(1 + t^2).  The along profile is
+        split into a box (the rows within 1 % of the largest weight, if
+        six or more) and taps (the rest, those above 1 % of the largest),
+        then scaled to unit norm: it differs from the model by < 2e-4 of
+        its energy (an SNR loss < 1e-4).
+    """
+    b = np.asarray(blur_px, dtype=float).reshape(2) / 2.0
+    transpose = bool(abs(b[0]) > abs(b[1]))
+    major, minor = (b[0], b[1]) if transpose else (b[1], b[0])
+    t = float(minor / major) if major != 0 else 0.0
+    sb = math.sqrt(sigma_px ** 2 / 4.0 + 1.0 / 16.0)
+    ext = abs(major)
+    J = int(math.ceil(ext / 2 + 4 * sb))
+    j = np.arange(-J, J + 1)
+    if ext > 1e-6:
+        w = erf((j + ext / 2) / (math.sqrt(2) * sb)) - erf((j - ext / 2) / (math.sqrt(2) * sb))
+    else:
+        w = np.exp(-0.5 * (j / sb) ** 2)
+    w /= w.max()
+    flat = np.flatnonzero(w >= 1.0 - _BOX_TOL)         # contiguous about the middle
+    box = float(np.mean(w[flat])) if len(flat) >= _BOX_MIN else 0.0
+    lo, hi = (int(j[flat[0]]), int(j[flat[-1]])) if box else (0, 0)
+    rest = w - np.where((j >= lo) & (j <= hi), box, 0.0)
+    taps = np.flatnonzero(np.abs(rest) >= _BOX_TOL)
+    tap_w = rest[taps]
+    scale = 1.0 / math.sqrt(box * box * (hi - lo + 1) * (box != 0) + float(np.sum(tap_w ** 2)))
+    tap_rows = j[taps].astype(np.int64)
+    tap_w = (tap_w * scale).astype(np.float32)
+    for a in (tap_rows, tap_w):
+        a.setflags(write=False)
+    return LineFilter(transpose, t, sb * math.sqrt(1.0 + t * t), box * scale, (lo, hi),
+                      tap_rows, tap_w)
 
 
 @functools.lru_cache(maxsize=8)
 def _filters(bx: float, by: float, sigma_px: float, half_px: int):
     """Everything of the matched filter that depends on the streak only (cached per frame rate).
 
-    Returns the full-resolution kernel ``k`` (K, K), the 2 x 2-binned kernel
-    ``kb`` cropped to its support (outer rows and columns holding less than
-    1e-7 of its energy dropped: fewer taps to filter) and the anchor (x, y) in
-    it of the uncropped kernel's centre, ``resp`` (PH, PH, 2E + 1, 2E + 1),
-    E = max(K - 1, half_px) (the
-    largest search grid, so a star anywhere on it has its response there): the
-    matched-filter response to a unit-amplitude star at sub-pixel phase
-    (phy, phx) (offsets (i - PH/2 + 1/2) / PH px), ``resp[..., E + v, E + u]``
-    at integer offset (u, v) from it, and the L2 norm of the unit-flux streak.
+    Returns the full-resolution kernel ``k`` (K, K) (:func:`streak_kernel`
+    less its taps far from the streak), the coarse line filter
+    (:func:`line_filter_tables`), ``resp`` (PH, PH, 2E + 1, 2E + 1),
+    E = max(K - 1, half_px) (the largest search grid, so a star anywhere on
+    it has its response there): the matched-filter response to a
+    unit-amplitude star at sub-pixel phase (phy, phx) (offsets
+    (i - PH/2 + 1/2) / PH px), ``resp[..., E + v, E + u]`` at integer offset
+    (u, v) from it, and the L2 norm of the unit-flux streak.
     """
     blur = np.array([bx, by])
     k = streak_kernel(blur, sigma_px)
+    # the taps holding together less than 1e-7 of its energy (the corners of
+    # its bounding square, far from the streak) are dropped: fewer to correlate
+    e = np.sort((k.astype(np.float64) ** 2).ravel())
+    tiny = e[np.searchsorted(np.cumsum(e), 1e-7)]
+    k = np.where(k.astype(np.float64) ** 2 >= tiny, k, 0.0).astype(np.float32)
+    k /= np.sqrt(np.sum(k.astype(np.float64) ** 2)).astype(np.float32)
     K = k.shape[0]
-    kb = cv2.resize(np.pad(k, ((0, 1), (0, 1))), ((K + 1) // 2, (K + 1) // 2),
-                    interpolation=cv2.INTER_AREA)
-    kb /= np.sqrt((kb * kb).sum())
-    lo, hi = [0, 0], [kb.shape[0], kb.shape[1]]
-    for ax in (0, 1):
-        e = (kb.astype(np.float64) ** 2).sum(axis=1 - ax)
-        while lo[ax] < hi[ax] - 1 and e[:lo[ax] + 1].sum() < 1e-7:
-            lo[ax] += 1
-        while hi[ax] - 1 > lo[ax] and e[hi[ax] - 1:].sum() < 1e-7:
-            hi[ax] -= 1
-    anchor = (kb.shape[1] // 2 - lo[1], kb.shape[0] // 2 - lo[0])
-    kb = np.ascontiguousarray(kb[lo[0]:hi[0], lo[1]:hi[1]])
     h = K // 2
     c0 = np.arange(-h, h + 1, dtype=float)
     dx0, dy0 = np.meshgrid(c0, c0)
@@ -217,43 +334,78 @@ def _filters(bx: float, by: float, sigma_px: float, half_px: int):
             dx, dy = np.meshgrid(cg - fx, cg - fy)
             g = (smeared_gaussian(dx, dy, blur, sigma_px) / gnorm).astype(np.float32)
             resp[j, i, E - K + 1:E + K, E - K + 1:E + K] = cv2.matchTemplate(g, k, cv2.TM_CCORR)
-    for a in (k, kb, resp):
+    for a in (k, resp):
         a.setflags(write=False)
-    return k, kb, anchor, resp, gnorm
+    return k, line_filter_tables(blur, sigma_px), resp, gnorm
 
 
-def _search(f, cx, cy, pb, area, r, k, resp, sigma, bg0, cfg, climb=0) -> list:
+def _search(f: np.ndarray, cx: np.ndarray, cy: np.ndarray, pb: np.ndarray, area: np.ndarray,
+            r: int, k: np.ndarray, resp: np.ndarray, sigma: float, bg0: float,
+            cfg: FullFrameConfig, climb: int = 0, merged: np.ndarray | None = None) -> list:
     """Full-resolution matched filter and peeling around candidates (cx, cy) (px).
 
-    A patch of the frame around each candidate (beyond the frame edge the background
-    ``bg0``, so a streak cut by the edge is matched by the whole template),
-    minus its background ``pb``, is correlated with the streak ``k`` over a
-    search grid of +-r px.  Its maximum inside the grid's border that is a
-    local maximum and reaches ``snr_min`` is a star; its response, tabulated
-    at its sub-pixel phase (``resp``), is subtracted and the residual searched
-    again, up to ``max_peel`` times (close pairs, clusters), with no second
-    filtering pass.  A response still rising at the border of the grid is
-    searched again on a grid centred on its maximum, up to ``climb`` times.
-    The stars of a patch with several are then fitted again, each with the
-    others subtracted.  The loops are compiled (:mod:`extract._fullframe_kernels`).
-    Returns a list of per-generation tuples (x, y, snr,
-    amplitude, generation, bkg, peak, npix).
+    A patch of the frame around each candidate (beyond the frame edge the
+    background ``bg0``, so a streak cut by the edge is matched by the whole
+    template), minus its background ``pb``, is correlated with the streak
+    ``k`` over a search grid of +-r px.  Its maximum inside the grid's border
+    that is a local maximum and reaches ``snr_min`` is a star (on a wide
+    grid, ``climb`` = 0, whose maximum is not one, the largest local maximum
+    within ``_R_SMALL`` of the middle); its response, tabulated at its
+    sub-pixel phase (``resp``), is subtracted and the residual searched
+    again, up to ``max_peel`` times (close pairs, clusters; its maximum must
+    be a local maximum above ``snr_min`` plus ``peel_guard`` times what was
+    subtracted there), with no second filtering pass.  A response still
+    rising at the border of the grid is searched again on a grid centred on
+    its maximum, up to ``climb`` times.  Then, near the grid's middle and
+    near each of the candidates ``merged`` into it where no star was found
+    yet, the residual's largest local maximum, with the same guard.  The
+    stars of a patch with several are then fitted again, each with the
+    others subtracted.  The loops are compiled
+    (:mod:`extract._fullframe_kernels`).
+
+    Parameters
+    ----------
+    f : (H, W) array
+        The frame (uint16 or float32).
+    cx, cy : (n,) int64 arrays
+        The candidates: the grids' middles (px).
+    pb, area : (n,) arrays
+        Their background (DN) and coarse area (binned px).
+    r : int
+        Search radius (px).
+    k, resp : arrays
+        The kernel and the tabulated responses (:func:`_filters`).
+    sigma, bg0 : float
+        Per-pixel noise and median background (DN).
+    cfg : FullFrameConfig
+    climb : int
+        Hill-climbs of a response rising to the grid's border.
+    merged : (n, A, 2) int64 array, optional
+        Offsets (dx, dy) (px) from the middle of the candidates merged into
+        each; ``r + 1``: none.
+
+    Returns
+    -------
+    list of tuple
+        Per call, the stars' (x, y, snr, amplitude, generation, bkg, peak,
+        npix, distance from the grid's middle (px)) arrays.
     """
     sk = np.float32(np.sum(k))
     K = k.shape[0]
     S = 2 * r + 1
     cpre = np.zeros((0, S, S), np.float32)
     if S > 7 and climb == 0:
-        # large grids: all patches in one OpenCV correlation (it uses the DFT)
+        # large grids: all patches side by side in one OpenCV correlation (by DFT)
         P = K + 2 * r
         n = len(cx)
         raw = _kern.gather_patches(f, cx - P // 2, cy - P // 2, P, float(bg0))
-        cpre = np.zeros((n * P, S), np.float32)
-        cpre[:n * P - K + 1] = cv2.matchTemplate(raw.reshape(n * P, P), k, cv2.TM_CCORR)
-        cpre = cpre.reshape(n, P, S)[:, :S]
+        mt = cv2.matchTemplate(raw, k, cv2.TM_CCORR)
+        # patch i's grid: columns i P .. i P + S - 1 of the correlation
+        cpre = np.lib.stride_tricks.as_strided(mt, (n, S, S), (P * mt.strides[1],) + mt.strides,
+                                               writeable=False)
     ox, oy, c, ym, xm, val, sy, sx, keep = _kern.search_patches(
         f, cx, cy, pb, r, k, sk, float(sigma), float(bg0), float(cfg.snr_min), climb, _QUAD_PINV,
-        cpre)
+        cpre, _R_SMALL)
     if not np.any(keep):
         return []
     # candidates whose maxima coincide and whose search regions nearly do are one
@@ -262,12 +414,60 @@ def _search(f, cx, cy, pb, area, r, k, resp, sigma, bg0, cfg, climb=0) -> list:
            * 1024 + (ox[idx] // 4) % 1024)
     _, first = np.unique(key, return_index=True)
     idx = np.sort(idx[first])
+    # the anchors of the peeling, in grid (y, x): the middle, the merged candidates
+    n = len(cx)
+    m = merged if merged is not None else np.zeros((n, 0, 2), np.int64)
+    anchors = np.full((n, 1 + m.shape[1], 2), -1, np.int64)
+    anchors[:, 0] = r
+    inside = np.all(np.abs(m) <= r - 1, axis=2)
+    anchors[:, 1:, 0] = np.where(inside, r + m[:, :, 1], -1)
+    anchors[:, 1:, 1] = np.where(inside, r + m[:, :, 0], -1)
     pi, gen, x, y, val, amp, peak = _kern.peel_patches(
         f, ox[idx], oy[idx], c[idx], ym[idx], xm[idx], val[idx], sy[idx], sx[idx], resp,
         k.shape[0], float(sigma), float(bg0), float(cfg.snr_min), cfg.max_peel,
-        float(cfg.peel_guard), cfg.refit_sweeps, _QUAD_PINV)
+        float(cfg.peel_guard), cfg.refit_sweeps, _QUAD_PINV, anchors[idx], _R_SMALL)
+    # the distance of each star from its grid's middle
+    off = ox[idx][pi] + r + K // 2, oy[idx][pi] + r + K // 2
+    dmid = np.hypot(x - off[0], y - off[1])
     pi = idx[pi]
-    return [(x, y, val / sigma, amp, gen, pb[pi], peak, 4 * area[pi])]
+    return [(x, y, val / sigma, amp, gen, pb[pi], peak, 4 * area[pi], dmid)]
+
+
+def _merge_bright(xc: np.ndarray, yc: np.ndarray, top: np.ndarray, ib: np.ndarray,
+                  radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """The bright candidates that lead a wide search, and those merged into each.
+
+    Parameters
+    ----------
+    xc, yc, top : (n,) arrays
+        Candidates (binned px) and their coarse response.
+    ib : (m,) int array
+        The bright ones.
+    radius : float
+        In order of decreasing response, a bright candidate within this
+        (Chebyshev, binned px) of a stronger leading one is merged into the
+        first such.
+
+    Returns
+    -------
+    lead : (l,) int64 array
+        Indices of the leading candidates, by decreasing response.
+    members : (l, A) int64 array
+        Indices of the candidates merged into each (-1: none); A >= 1.
+    """
+    ib = ib[np.argsort(-top[ib], kind="stable")]
+    owner = np.full(len(ib), -1)
+    if len(ib) > 1:
+        tree = cKDTree(np.stack([xc[ib], yc[ib]], axis=1))
+        for i, j in sorted(tree.query_pairs(radius, p=np.inf)):
+            if owner[i] < 0 and owner[j] < 0:
+                owner[j] = i
+    lead = np.flatnonzero(owner < 0)
+    members = [np.flatnonzero(owner == i) for i in lead]
+    out = np.full((len(lead), max([1] + [len(q) for q in members])), -1, np.int64)
+    for row, q in zip(out, members):
+        row[:len(q)] = ib[q]
+    return ib[lead].astype(np.int64), out
 
 
 def detect_streaks(image: np.ndarray, ctx: FrameContext, *,
@@ -305,11 +505,10 @@ def detect_streaks(image: np.ndarray, ctx: FrameContext, *,
     # hide a fainter neighbour up to a streak length away along the streak
     r = int(math.ceil(L / 4)) + 3
     r_big = int(math.ceil(L)) + 3
-    r_small = 3
     # the tables are cached per streak, quantised to 1/32 px (a negligible
     # mismatch), so a slowly changing rate reuses them
     bq = np.round(blur * 32.0) / 32.0
-    k, kb, anchor, resp, gnorm = _filters(float(bq[0]), float(bq[1]), round(s, 4), 2 * r_big + 1)
+    k, lf, resp, gnorm = _filters(float(bq[0]), float(bq[1]), round(s, 4), 2 * r_big + 1)
     K = k.shape[0]
     h = K // 2
     # the kernels read C-contiguous uint16 frames as they are, others as float32
@@ -317,59 +516,56 @@ def detect_streaks(image: np.ndarray, ctx: FrameContext, *,
     f = np.ascontiguousarray(img, dtype=np.uint16 if img.dtype == np.uint16 else np.float32)
     H, W = f.shape
     mesh, sigma, bg0 = _background(f, cfg.tile_px)
-    # --- coarse matched filter on the 2 x 2-binned frame, less the filter of
-    # the median background level; the frame is extended by reflection, so
-    # the edges see the sky too
-    sk = float(np.sum(kb))
-    db = _kern.bin2(f)
-    resp_b = cv2.filter2D(db, cv2.CV_32F, kb, dst=db,
-                          anchor=anchor, delta=-sk * bg0,
-                          borderType=cv2.BORDER_REFLECT_101)
+    # --- coarse matched filter on the 2 x 2-binned frame (transposed if the
+    # streak is closer to the x axis), less the background mesh; the frame is
+    # extended by reflection, so the edges see the sky too
+    mesh_b = np.full((1, 1), bg0, np.float32) if mesh is None else (
+        np.ascontiguousarray(mesh.T) if lf.transpose else mesh)
+    resp_b, phase, bmax = _kern.line_filter(_kern.bin2(f, lf.transpose), mesh_b, lf.t, lf.sh,
+                                            lf.box, *lf.box_rows, lf.tap_rows, lf.tap_w)
     thr = float(cfg.coarse_snr_frac * cfg.snr_min * sigma / 2.0)   # filter units
-    # the response less that of the background mesh reaches thr where this does
-    thr0 = thr + sk * ((float(mesh.min()) - bg0) if mesh is not None else 0.0)
     # --- candidates: the maxima of the coarse response above the threshold
     # within a square of a quarter of the full-resolution search radius r
     # (the search then covers every maximum suppressed here), with at least
     # min_area_px coarse pixels above the threshold in their 5 x 5 (a lone one
     # is noise, a hot pixel or a cosmic-ray hit)
     out = empty_detections(0)
-    xb, yb, pb, area, top = _kern.candidates(
-        resp_b, max(1, r // 4), thr0, thr, sk, float(bg0),
-        mesh if mesh is not None else np.zeros((1, 1), np.float32), mesh is not None,
-        cfg.min_area_px)
+    xb, yb, pb, area, top = _kern.candidates(resp_b, bmax, max(1, r // 4), thr, mesh_b,
+                                             cfg.min_area_px)
     if len(xb) == 0:
         return out
-    # --- full resolution, then peeling (see _search)
+    # the streak's middle in binned px: the response at (x, y) is that of a
+    # streak at x + e(y) + phase / 2 (line_filter), back in frame axes
+    u = xb + (yb * lf.t - np.floor(yb * lf.t + 0.5)) + 0.5 * phase[yb, xb]
+    xc, yc = (yb.astype(float), u) if lf.transpose else (u, yb.astype(float))
+    # --- full resolution, then peeling (see _search); binned pixel I covers
+    # full-resolution pixels 2I and 2I + 1
+    cx = np.floor(2.0 * xc + 1.0).astype(np.int64)
+    cy = np.floor(2.0 * yc + 1.0).astype(np.int64)
     bright = top >= cfg.peel_snr * sigma / 2.0
     # a bright star's wide response holds several maxima: one wide search
-    # per half its radius (the strongest; the others are inside its grid)
-    ib = np.flatnonzero(bright)
-    if len(ib) > 1:
-        ib = ib[np.argsort(-top[ib], kind="stable")]
-        tree = cKDTree(np.stack([xb[ib], yb[ib]], axis=1))
-        drop = np.zeros(len(ib), dtype=bool)
-        for i, j in sorted(tree.query_pairs(max(1, r_big // 4), p=np.inf)):
-            if not drop[i]:
-                drop[j] = True
-        bright[ib[drop]] = False
-        xb, yb, pb, area, bright = (a[~np.isin(np.arange(len(xb)), ib[drop])]
-                                    for a in (xb, yb, pb, area, bright))
+    # per half its radius (the strongest), the others merged into it (its
+    # peeling looks for a star near each of them)
+    lead, members = _merge_bright(xc, yc, top, np.flatnonzero(bright), max(1, r_big // 4))
+    merged = np.where((members >= 0)[:, :, None],
+                      np.stack([cx[members] - cx[lead, None], cy[members] - cy[lead, None]], axis=2),
+                      r_big + 1)
+    faint = np.flatnonzero(~bright)
     rows = []
-    # binned pixel I covers full-resolution pixels 2I, 2I + 1, and the binned
-    # kernel's anchor is off its centre by (K - 1) / 2 - 2 (Kb // 2) full px
-    off = K // 2 - 2 * ((K + 1) // 4)
-    for sel, rr, climb in ((~bright, r_small, 2), (bright, r_big, 0)):
-        if np.any(sel):
-            rows += _search(f, 2 * xb[sel] + off, 2 * yb[sel] + off, pb[sel], area[sel], rr, k,
-                            resp, sigma, bg0, cfg, climb)
+    if len(faint):
+        rows += _search(f, cx[faint], cy[faint], pb[faint], area[faint], _R_SMALL, k, resp,
+                        sigma, bg0, cfg, 2)
+    if len(lead):
+        rows += _search(f, cx[lead], cy[lead], pb[lead], area[lead], r_big, k, resp, sigma,
+                        bg0, cfg, 0, merged)
     if not rows:
         return out
-    x, y, snr, amp, gen, bkg, peak, npix = (np.concatenate([q[i] for q in rows])
-                                            for i in range(8))
-    # --- duplicates (a star peeled in one patch is the primary of another):
-    # the primary, then the higher SNR, wins
-    order = np.lexsort((-snr, gen))
+    x, y, snr, amp, gen, bkg, peak, npix, dmid = (np.concatenate([q[i] for q in rows])
+                                                  for i in range(9))
+    # --- duplicates (a star peeled in one patch is the primary of another;
+    # one near a grid's border is fitted without its neighbours beyond it):
+    # the primary, then the one nearer its grid's middle, wins
+    order = np.lexsort((dmid, gen))
     chosen = np.ones(len(order), dtype=bool)
     if cfg.merge_px > 0 and len(order) > 1:
         pts = np.stack([x[order], y[order]], axis=1)

@@ -8,9 +8,12 @@ before the deblending 117/120 at 3 deg/s), at most
 3 false detections per frame, centroid rms below 0.4 px.  Close pairs (along
 and across the streak, and a fainter star hidden in a bright one's response a
 streak length away) and streaks cut by the frame edge are found on a
-synthetic frame.  Known limit (not asserted): at 10 deg/s (25 px streaks)
-the along-track centroid of the peak degrades (see the module docstring and
-the bench).
+synthetic frame, and so are bright stars crowded within each other's wide
+search grids (one whose grid's maximum is a brighter neighbour, one merged
+into a brighter candidate, one with a much brighter star just beyond its
+grid's border; at 10 deg/s the previous search found 6 of these 10 stars).
+Known limit (not asserted): at 10 deg/s (25 px streaks) the along-track
+centroid of the peak degrades (see the module docstring and the bench).
 """
 
 from __future__ import annotations
@@ -111,3 +114,29 @@ def test_close_pairs_and_streaks_cut_by_the_frame_edge():
     edge[-3:] = True
     assert np.all(det["flags"][j[edge]] & FLAG_EDGE)
     assert not np.any(det["flags"][j[~edge]] & FLAG_EDGE)
+
+
+@pytest.mark.parametrize("rate_deg_s, tol_px", [(5.0, 1.0), (10.0, 1.5)])
+def test_crowded_bright_stars(rate_deg_s, tol_px):
+    # u along the streak, v across it; each case a bright star (B) whose own
+    # wide grid's maximum, or whose merged candidate's, is another star
+    sensor = Sensor()
+    a = math.radians(30.0)
+    w = math.radians(rate_deg_s) * np.array([math.cos(a), math.sin(a), 0.0])
+    ctx = FrameContext.from_rate(sensor, omega_rad_s=w, exposure_s=0.05)
+    b = np.asarray(ctx.blur_px)
+    u = b / np.hypot(*b)
+    v = np.array([-u[1], u[0]])
+    B1, A2, B3 = np.array([300.3, 300.6]), np.array([700.4, 300.3]), np.array([400.7, 750.2])
+    xy = np.array([B1, B1 + 17.0 * v, B1 - 18.0 * v, B1 + 16.0 * v + 12.0 * u,   # ringed
+                   A2, A2 + 11.0 * v, A2 - 17.0 * v, A2 - 15.0 * v + 14.0 * u,   # merged
+                   B3, B3 + (np.ceil(np.hypot(*b)) + 5.0) * v])                  # beyond
+    vmag = [3.6, 2.4, 2.6, 2.8, 2.4, 3.8, 2.7, 2.9, 3.5, 1.5]
+    sc = Scene.from_pixels(xy[:, 0], xy[:, 1], sensor=sensor, exposure_s=0.05, vmag=vmag,
+                           motion=AngularMotion.constant(w))
+    fr = render(sc, sensor, rng=0)  # fixed seed
+    det = detect_streaks(fr.pixels, ctx)
+    tr = fr.truth
+    dist, _ = cKDTree(np.c_[det["x"], det["y"]]).query(np.c_[tr["X"], tr["Y"]])
+    assert np.all(dist < tol_px), dist
+    assert len(det) == len(tr)                      # no spurious or duplicate detection
