@@ -74,13 +74,6 @@ def _tune_allocator() -> bool:
 JULIAN_YEAR_S = 365.25 * 86400.0
 
 
-@lru_cache(maxsize=4)
-def _julian_year_tt(epoch: str) -> float:
-    from catalog.stars import julian_year_tt
-
-    return julian_year_tt(epoch)
-
-
 @lru_cache(maxsize=2)
 def _catalog():
     from catalog.load import load_catalog
@@ -125,7 +118,7 @@ def simulate_frame(grid: Grid, cond: Condition, k: int, *, sensor=None, catalog=
     sensor = sensor or grid.make_sensor()
     catalog = catalog if catalog is not None else _catalog()
     from catalog.field import stars_in_field
-    from catalog.stars import DEFAULT_EPOCH
+    from catalog.stars import DEFAULT_EPOCH, DEFAULT_EPOCH_JYEAR_TT
 
     omega = cond.omega_rad_s()
     motion = AngularMotion.constant(omega)
@@ -133,10 +126,9 @@ def simulate_frame(grid: Grid, cond: Condition, k: int, *, sensor=None, catalog=
     C0 = attitude_from_radec_roll(ra, dec, roll)
     t_k = k * grid.frame_interval_ms * 1e-3
     C = propagate(C0, motion, t_k)
-    # the catalog propagation takes the TT Julian year: frame 0's (astropy, once per
-    # process) plus the elapsed seconds; the ISO string only labels the scene (the window
+    # the catalog propagation takes the TT Julian year: frame 0's plus the elapsed seconds; the ISO string only labels the scene (the window
     # path does not read it), so it is advanced with datetime, not a per-frame astropy Time
-    epoch_jyear = _julian_year_tt(DEFAULT_EPOCH) + t_k / JULIAN_YEAR_S
+    epoch_jyear = DEFAULT_EPOCH_JYEAR_TT + t_k / JULIAN_YEAR_S
     epoch = (datetime.fromisoformat(DEFAULT_EPOCH) + timedelta(seconds=t_k)).isoformat(
         timespec="microseconds") if t_k else DEFAULT_EPOCH
     exposure_s = cond.exposure_ms * 1e-3

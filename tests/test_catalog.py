@@ -78,6 +78,19 @@ def test_proper_motion_matches_astropy_apply_space_motion(hipparcos, hip):
         assert c.separation(moved).arcsec > 250
 
 
+def test_default_epoch_julian_year_is_astropys():
+    from astropy.time import Time
+
+    from catalog.stars import DEFAULT_EPOCH, DEFAULT_EPOCH_JYEAR_TT, julian_year_tt
+
+    ref = Time(DEFAULT_EPOCH, format="isot", scale="utc").tt.jyear
+    assert abs(DEFAULT_EPOCH_JYEAR_TT - ref) < 1e-12  # 30 us
+    assert julian_year_tt(DEFAULT_EPOCH) == DEFAULT_EPOCH_JYEAR_TT
+    # another epoch still goes through astropy: 2021-07-31T16:00:10 is 10 s later in TT too
+    later = julian_year_tt("2021-07-31T16:00:10")
+    assert abs((later - DEFAULT_EPOCH_JYEAR_TT) * 365.25 * 86400 - 10.0) < 1e-4
+
+
 def test_field_query_is_complete_against_brute_force(hipparcos):
     sensor = Sensor()
     rng = np.random.default_rng(7)  # fixed seed: a handful of random pointings
