@@ -15,13 +15,16 @@ from sim.errors import StarsmearError
 if TYPE_CHECKING:
     from astropy.time import Time
 
-__all__ = ["StarTable", "julian_year_tt", "DEFAULT_EPOCH", "DEFAULT_EPOCH_JYEAR_TT", "MAS_TO_RAD"]
+__all__ = ["StarTable", "julian_year_tt", "DEFAULT_EPOCH", "DEFAULT_EPOCH_JYEAR_TT", "JULIAN_YEAR_S",
+           "MAS_TO_RAD"]
 
 #: Mid-exposure instant of the paper's field test night (UTC).
 DEFAULT_EPOCH = "2021-07-31T16:00:00"
 #: Its Julian year in TT (astropy ``Time(DEFAULT_EPOCH, scale="utc").tt.jyear``; a test
-#: checks it), so the default epoch needs no astropy import (0.2-0.4 s per process).
+#: checks it): the sweeps' frames need no astropy import (0.2-0.4 s per process).
 DEFAULT_EPOCH_JYEAR_TT = 2021.5801984049483
+#: Seconds (TT) in a Julian year.
+JULIAN_YEAR_S = 365.25 * 86400.0
 MAS_TO_RAD = np.pi / (180.0 * 3600.0 * 1000.0)
 
 
@@ -29,8 +32,6 @@ def julian_year_tt(epoch: str | float | Time) -> float:
     """A Julian epoch (TT) from an ISO-8601 UTC string, a Time, or a number (Julian year)."""
     if isinstance(epoch, int | float):
         return float(epoch)
-    if isinstance(epoch, str) and epoch == DEFAULT_EPOCH:
-        return DEFAULT_EPOCH_JYEAR_TT
     from astropy.time import Time  # not at import: 0.2 s that a sweep's workers need not pay
 
     if isinstance(epoch, Time):

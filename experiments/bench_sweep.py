@@ -25,7 +25,9 @@ import tempfile
 import time
 from pathlib import Path
 
-_ONE_THREAD = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+from experiments.sweep import ONE_THREAD_VARS
+
+_ONE_THREAD = {k: "1" for k in ONE_THREAD_VARS}
 
 
 _RUN = """

@@ -71,9 +71,6 @@ def _tune_allocator() -> bool:
         return False
 
 
-JULIAN_YEAR_S = 365.25 * 86400.0
-
-
 @lru_cache(maxsize=2)
 def _catalog():
     from catalog.load import load_catalog
@@ -118,7 +115,7 @@ def simulate_frame(grid: Grid, cond: Condition, k: int, *, sensor=None, catalog=
     sensor = sensor or grid.make_sensor()
     catalog = catalog if catalog is not None else _catalog()
     from catalog.field import stars_in_field
-    from catalog.stars import DEFAULT_EPOCH, DEFAULT_EPOCH_JYEAR_TT
+    from catalog.stars import DEFAULT_EPOCH, DEFAULT_EPOCH_JYEAR_TT, JULIAN_YEAR_S
 
     omega = cond.omega_rad_s()
     motion = AngularMotion.constant(omega)

@@ -100,7 +100,7 @@ def _prepare(grid: Grid, results: Path, *, resume: bool, overwrite: bool,
 
 
 _WARM_MODULE = "experiments.worker_warmup"
-_ONE_THREAD = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+ONE_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
 def start_warm_forkserver() -> bool:
@@ -120,8 +120,8 @@ def start_warm_forkserver() -> bool:
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return False
     multiprocessing.get_context("forkserver").set_forkserver_preload([_WARM_MODULE])
-    saved = {k: os.environ.get(k) for k in _ONE_THREAD}
-    os.environ.update({k: "1" for k in _ONE_THREAD})
+    saved = {k: os.environ.get(k) for k in ONE_THREAD_VARS}
+    os.environ.update({k: "1" for k in ONE_THREAD_VARS})
     try:
         forkserver.ensure_running()
     finally:

@@ -12,7 +12,7 @@ them on the whole frame:
    transposed if the streak runs closer to the x axis, less the
    interpolated mesh, extended by reflection), separable in coordinates
    sheared along the streak (:func:`line_filter_tables`,
-   :func:`extract._fullframe_kernels.line_filter`): each row is correlated
+   :func:`extract._coarse_kernels.line_filter`): each row is correlated
    with the streak's cut along a row (a Gaussian shifted by the line's
    sub-pixel offset in that row), the filtered rows are summed along the
    streak's digital line with its flux per row (a flat part, as a
@@ -66,8 +66,9 @@ them on the whole frame:
    (the first generation, then the one nearer its grid's middle, wins: a
    star near a grid's border is fitted without its neighbours beyond it).
 
-Steps 1-5 run in compiled (numba) kernels, one candidate at a time
-(:mod:`extract._fullframe_kernels`, cached on disk: the first call on a
+Steps 1-5 run in compiled (numba) kernels: the frame-level steps 1-3 in
+:mod:`extract._coarse_kernels`, steps 4-5 one candidate at a time in
+:mod:`extract._patch_kernels` (cached on disk: the first call on a
 machine compiles them, ~20 s; a uint16 frame is read as it is, any other as
 float32).
 
@@ -95,7 +96,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.special import erf
 
-from extract import _fullframe_kernels as _kern
+from extract import _coarse_kernels as _coarse
+from extract import _patch_kernels as _patch
 from extract.context import FrameContext
 from extract.detections import FLAG_EDGE, FLAG_SATURATED, empty_detections
 from extract.template import smeared_gaussian
@@ -189,11 +191,11 @@ def _background(img: np.ndarray, tile_px: int):
 
     From an 8x-subsampled copy of the frame: the medians of tiles of
     ``tile_px`` (bilinearly interpolated) or one global median
-    (:func:`extract._fullframe_kernels.background`).
+    (:func:`extract._coarse_kernels.background`).
     """
     H, W = img.shape
     tiled = bool(tile_px and H % tile_px == 0 and W % tile_px == 0 and H // tile_px > 1)
-    mesh, level, sigma = _kern.background(img, 8, tile_px // 8 if tiled else 0)
+    mesh, level, sigma = _coarse.background(img, 8, tile_px // 8 if tiled else 0)
     return (mesh if tiled else None), max(sigma, 1e-3), float(level)
 
 
@@ -246,7 +248,7 @@ _BOX_MIN = 6      # rows of the shortest box: it costs two rows' reads and a run
 
 
 def line_filter_tables(blur_px: np.ndarray, sigma_px: float) -> LineFilter:
-    """Tables of :func:`extract._fullframe_kernels.line_filter` for a streak on the binned frame.
+    """Tables of :func:`extract._coarse_kernels.line_filter` for a streak on the binned frame.
 
     Parameters
     ----------
@@ -361,7 +363,7 @@ def _search(f: np.ndarray, cx: np.ndarray, cy: np.ndarray, pb: np.ndarray, area:
     yet, the residual's largest local maximum, with the same guard.  The
     stars of a patch with several are then fitted again, each with the
     others subtracted.  The loops are compiled
-    (:mod:`extract._fullframe_kernels`).
+    (:mod:`extract._patch_kernels`).
 
     Parameters
     ----------
@@ -398,12 +400,12 @@ def _search(f: np.ndarray, cx: np.ndarray, cy: np.ndarray, pb: np.ndarray, area:
         # large grids: all patches side by side in one OpenCV correlation (by DFT)
         P = K + 2 * r
         n = len(cx)
-        raw = _kern.gather_patches(f, cx - P // 2, cy - P // 2, P, float(bg0))
+        raw = _patch.gather_patches(f, cx - P // 2, cy - P // 2, P, float(bg0))
         mt = cv2.matchTemplate(raw, k, cv2.TM_CCORR)
         # patch i's grid: columns i P .. i P + S - 1 of the correlation
         cpre = np.lib.stride_tricks.as_strided(mt, (n, S, S), (P * mt.strides[1],) + mt.strides,
                                                writeable=False)
-    ox, oy, c, ym, xm, val, sy, sx, keep = _kern.search_patches(
+    ox, oy, c, ym, xm, val, sy, sx, keep = _patch.search_patches(
         f, cx, cy, pb, r, k, sk, float(sigma), float(bg0), float(cfg.snr_min), climb, _QUAD_PINV,
         cpre, _R_SMALL)
     if not np.any(keep):
@@ -422,7 +424,7 @@ def _search(f: np.ndarray, cx: np.ndarray, cy: np.ndarray, pb: np.ndarray, area:
     inside = np.all(np.abs(m) <= r - 1, axis=2)
     anchors[:, 1:, 0] = np.where(inside, r + m[:, :, 1], -1)
     anchors[:, 1:, 1] = np.where(inside, r + m[:, :, 0], -1)
-    pi, gen, x, y, val, amp, peak = _kern.peel_patches(
+    pi, gen, x, y, val, amp, peak = _patch.peel_patches(
         f, ox[idx], oy[idx], c[idx], ym[idx], xm[idx], val[idx], sy[idx], sx[idx], resp,
         k.shape[0], float(sigma), float(bg0), float(cfg.snr_min), cfg.max_peel,
         float(cfg.peel_guard), cfg.refit_sweeps, _QUAD_PINV, anchors[idx], _R_SMALL)
@@ -521,7 +523,7 @@ def detect_streaks(image: np.ndarray, ctx: FrameContext, *,
     # extended by reflection, so the edges see the sky too
     mesh_b = np.full((1, 1), bg0, np.float32) if mesh is None else (
         np.ascontiguousarray(mesh.T) if lf.transpose else mesh)
-    resp_b, phase, bmax = _kern.line_filter(_kern.bin2(f, lf.transpose), mesh_b, lf.t, lf.sh,
+    resp_b, phase, bmax = _coarse.line_filter(_coarse.bin2(f, lf.transpose), mesh_b, lf.t, lf.sh,
                                             lf.box, *lf.box_rows, lf.tap_rows, lf.tap_w)
     thr = float(cfg.coarse_snr_frac * cfg.snr_min * sigma / 2.0)   # filter units
     # --- candidates: the maxima of the coarse response above the threshold
@@ -530,7 +532,7 @@ def detect_streaks(image: np.ndarray, ctx: FrameContext, *,
     # min_area_px coarse pixels above the threshold in their 5 x 5 (a lone one
     # is noise, a hot pixel or a cosmic-ray hit)
     out = empty_detections(0)
-    xb, yb, pb, area, top = _kern.candidates(resp_b, bmax, max(1, r // 4), thr, mesh_b,
+    xb, yb, pb, area, top = _coarse.candidates(resp_b, bmax, max(1, r // 4), thr, mesh_b,
                                              cfg.min_area_px)
     if len(xb) == 0:
         return out

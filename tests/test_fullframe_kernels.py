@@ -1,5 +1,5 @@
-"""The compiled kernels of the full-frame detector (extract._fullframe_kernels) against
-independent references.
+"""The compiled kernels of the full-frame detector (extract._coarse_kernels,
+extract._patch_kernels) against independent references.
 
 * ``line_filter``, the coarse filter separable in sheared coordinates, equals
   a direct sum of shifted rows written out in numpy (each row less the mesh
@@ -28,7 +28,8 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from extract import _fullframe_kernels as kern
+from extract import _coarse_kernels as coarse
+from extract import _patch_kernels as patch
 from extract.fullframe import _filters, line_filter_tables
 from extract.template import smeared_gaussian
 
@@ -89,7 +90,7 @@ BLURS = {
 def test_line_filter_equals_a_direct_sum_of_shifted_rows(blur):
     lf = line_filter_tables(np.array(blur), SIGMA)
     d, mesh = _frame((48, 41), seed=1)
-    resp, phase, bmax = kern.line_filter(d, mesh, lf.t, lf.sh, lf.box, *lf.box_rows,
+    resp, phase, bmax = coarse.line_filter(d, mesh, lf.t, lf.sh, lf.box, *lf.box_rows,
                                          lf.tap_rows, lf.tap_w)
     ref = _reference(d, mesh, lf)
     best = ref.max(axis=0)
@@ -98,8 +99,8 @@ def test_line_filter_equals_a_direct_sum_of_shifted_rows(blur):
     clear = np.abs(ref[1] - ref[0]) > 2 * tol
     assert np.array_equal(phase[clear], (ref[1] > ref[0])[clear])
     # the block maxima the candidates' scan skips the sky with
-    blocks = np.pad(resp, ((0, 0), (0, -resp.shape[1] % kern._BLOCK)), constant_values=-np.inf)
-    assert np.array_equal(bmax, blocks.reshape(resp.shape[0], -1, kern._BLOCK).max(axis=2))
+    blocks = np.pad(resp, ((0, 0), (0, -resp.shape[1] % coarse._BLOCK)), constant_values=-np.inf)
+    assert np.array_equal(bmax, blocks.reshape(resp.shape[0], -1, coarse._BLOCK).max(axis=2))
 
 
 def test_line_filter_of_an_axis_aligned_streak_is_a_separable_correlation():
@@ -108,7 +109,7 @@ def test_line_filter_of_an_axis_aligned_streak_is_a_separable_correlation():
     assert lf.t == 0.0 and not lf.transpose
     d, mesh = _frame((40, 36), seed=2)
     flat = np.full((1, 1), 100.0, np.float32)
-    resp, _, _ = kern.line_filter(d, flat, lf.t, lf.sh, lf.box, *lf.box_rows, lf.tap_rows,
+    resp, _, _ = coarse.line_filter(d, flat, lf.t, lf.sh, lf.box, *lf.box_rows, lf.tap_rows,
                                   lf.tap_w)
     j, w = lf.along()
     assert np.array_equal(j, -j[::-1])
@@ -170,7 +171,7 @@ def test_line_filter_snr_and_position_on_a_noiseless_streak(blur, mean_min):
         px, py = 40.0 + rng.uniform(0.0, 2.0, 2)
         full, binned = _binned_streak(b, px, py)
         d = np.ascontiguousarray(binned.T) if lf.transpose else binned
-        resp, phase, _ = kern.line_filter(d, flat, lf.t, lf.sh, lf.box, *lf.box_rows,
+        resp, phase, _ = coarse.line_filter(d, flat, lf.t, lf.sh, lf.box, *lf.box_rows,
                                           lf.tap_rows, lf.tap_w)
         # the binned mean has half the per-pixel noise: SNR = 2 <binned, t> / sigma
         eff.append(2.0 * resp.max() / np.sqrt(np.sum(full ** 2)))
@@ -189,8 +190,8 @@ def test_bin2_is_the_2x2_mean_transposed_or_not(shape):
     H, W = shape[0] // 2 * 2, shape[1] // 2 * 2
     ref = cv2.resize(img[:H, :W].astype(np.float32), (W // 2, H // 2),
                      interpolation=cv2.INTER_AREA)
-    np.testing.assert_array_equal(kern.bin2(img, False), ref)
-    np.testing.assert_array_equal(kern.bin2(img, True), ref.T)
+    np.testing.assert_array_equal(coarse.bin2(img, False), ref)
+    np.testing.assert_array_equal(coarse.bin2(img, True), ref.T)
 
 
 @pytest.mark.parametrize("blur", [(-12.59, 21.81), (-3.78, 6.54), (0.0, 0.0)])
@@ -198,9 +199,9 @@ def test_correlation_over_the_band_of_taps_is_opencvs(blur):
     k = _filters(blur[0], blur[1], round(SIGMA, 4), 31)[0]
     K, S = k.shape[0], 7
     assert np.sum(k.astype(np.float64) ** 2) == pytest.approx(1.0, abs=1e-6)
-    lo, hi = kern._support(k)
+    lo, hi = patch._support(k)
     buf = np.random.default_rng(5).normal(100.0, 3.0, (S + K - 1, 7 + K - 1)).astype(np.float32)
     c = np.empty((S, S), np.float32)
-    kern._correlate(buf, k, lo, hi, c)
+    patch._correlate(buf, k, lo, hi, c)
     ref = cv2.matchTemplate(buf[:, :S + K - 1], k, cv2.TM_CCORR)
     np.testing.assert_allclose(c, ref, rtol=1e-5)
