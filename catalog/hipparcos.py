@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from catalog.photometry import v_from_hp
-from catalog.stars import StarTable
-from sim.errors import StarsmearError
+from starsmear.catalog.photometry import v_from_hp
+from starsmear.catalog.stars import StarTable
+from starsmear.core.errors import StarsmearError
 
 __all__ = ["load_hipparcos", "hipparcos_path", "cache_dir", "parse_hip2"]
 

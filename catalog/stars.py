@@ -8,9 +8,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from catalog.photometry import teff_from_bv
-from sim.attitude import radec_to_unit
-from sim.errors import StarsmearError
+from starsmear.catalog.photometry import teff_from_bv
+from starsmear.core.conventions import DEFAULT_EPOCH
+from starsmear.core.errors import StarsmearError
+from starsmear.core.units import radec_to_unit
 
 if TYPE_CHECKING:
     from astropy.time import Time
@@ -18,8 +19,6 @@ if TYPE_CHECKING:
 __all__ = ["StarTable", "julian_year_tt", "DEFAULT_EPOCH", "DEFAULT_EPOCH_JYEAR_TT", "JULIAN_YEAR_S",
            "MAS_TO_RAD"]
 
-#: Mid-exposure instant of the paper's field test night (UTC).
-DEFAULT_EPOCH = "2021-07-31T16:00:00"
 #: Its Julian year in TT (astropy ``Time(DEFAULT_EPOCH, scale="utc").tt.jyear``; a test
 #: checks it): the sweeps' frames need no astropy import (0.2-0.4 s per process).
 DEFAULT_EPOCH_JYEAR_TT = 2021.5801984049483

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from catalog.stars import StarTable
-from sim.errors import StarsmearError
+from starsmear.catalog.stars import StarTable
+from starsmear.core.errors import StarsmearError
 
 __all__ = ["read_user_catalog"]
 

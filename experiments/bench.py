@@ -59,9 +59,9 @@ def _omega(rate_deg_s: float) -> np.ndarray:
 
 
 def _scene(sensor, rate_deg_s: float, exposure_s: float, pointing=(1.0, 0.5, 0.2)):
-    from experiments.runner import _catalog
-    from sim.attitude import AngularMotion
-    from sim.scene import Scene
+    from starsmear.experiments.runner import _catalog
+    from starsmear.sim.attitude import AngularMotion
+    from starsmear.sim.scene import Scene
 
     return Scene.from_pointing(*pointing, sensor=sensor, exposure_s=exposure_s,
                                motion=AngularMotion.constant(_omega(rate_deg_s)),
@@ -101,7 +101,7 @@ def _galsim_render(truth, sensor, exposure_s, seed):
 
 
 def bench_render(sensor, *, repeats: int, seed: int) -> list[tuple]:
-    from sim.render import render
+    from starsmear.sim.render import render
 
     T = 0.05
     sc = _scene(sensor, 3.0, T)
@@ -125,7 +125,7 @@ def bench_render(sensor, *, repeats: int, seed: int) -> list[tuple]:
 
 
 def bench_templates(sensor, *, repeats: int) -> list[tuple]:
-    from extract.template import (
+    from starsmear.extract.template import (
         complex_template,
         complex_template_quadrature,
         simple_template,
@@ -149,7 +149,7 @@ def bench_templates(sensor, *, repeats: int) -> list[tuple]:
 
 
 def _guide_windows(frame, sensor, rate_deg_s, T):
-    from extract.tracking import TrackingConfig, cut_windows, window_size_px
+    from starsmear.extract.tracking import TrackingConfig, cut_windows, window_size_px
 
     N = window_size_px(sensor, TrackingConfig(), omega_rad_s=_omega(rate_deg_s), exposure_s=T,
                        frame_interval_s=0.1)
@@ -165,9 +165,9 @@ def bench_extraction(sensor, *, repeats: int, seed: int,
                      n_windows: int = 77) -> tuple[list[tuple], str]:
     """Every method on ``n_windows`` tracking windows of one rendered frame (the issue's
     "typical field": ~77 guide stars), 3 deg/s, 86 ms, windows sized by the tracking policy."""
-    from extract.context import FrameContext
-    from extract.registry import METHODS, get_method
-    from sim.render import render
+    from starsmear.extract.context import FrameContext
+    from starsmear.extract.registry import METHODS, get_method
+    from starsmear.sim.render import render
 
     T = 0.086  # the paper's group-1 exposure: 13 px streaks, windows of the tracking policy
     fr = render(_scene(sensor, 3.0, T), sensor, rng=seed)
@@ -198,11 +198,11 @@ def bench_fullframe(sensor, *, frames: int, repeats: int, seed: int,
     """
     import sep
 
-    from extract import fullframe
-    from extract.context import FrameContext
-    from extract.fullframe import detect_streaks
-    from extract.matching import match_truth
-    from sim.render import render
+    from starsmear.extract import fullframe
+    from starsmear.extract.context import FrameContext
+    from starsmear.extract.fullframe import detect_streaks
+    from starsmear.extract.matching import match_truth
+    from starsmear.sim.render import render
 
     T = 0.05
     out, by_mag = [], []
@@ -255,13 +255,13 @@ def bench_fullframe(sensor, *, frames: int, repeats: int, seed: int,
 
 def bench_crlb(sensor, *, rates, vmags, n_stars: int, seed: int) -> list[tuple]:
     """rms error / CRLB of every method, along and across the streak."""
-    from extract.context import FrameContext
-    from extract.crlb import crlb_for_truth
-    from extract.registry import METHODS, get_method
-    from extract.tracking import TrackingConfig, window_size_px
-    from sim.attitude import AngularMotion
-    from sim.scene import Scene
-    from sim.windows import render_windows
+    from starsmear.extract.context import FrameContext
+    from starsmear.extract.crlb import crlb_for_truth
+    from starsmear.extract.registry import METHODS, get_method
+    from starsmear.extract.tracking import TrackingConfig, window_size_px
+    from starsmear.sim.attitude import AngularMotion
+    from starsmear.sim.scene import Scene
+    from starsmear.sim.windows import render_windows
 
     T = 0.05
     rng = np.random.default_rng(seed)
@@ -304,7 +304,7 @@ def bench_crlb(sensor, *, rates, vmags, n_stars: int, seed: int) -> list[tuple]:
 def bench_reproduce(frames: int) -> float | None:
     """Wall time (s) of ``starsmear reproduce --frames N`` in a temporary folder."""
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", "experiments.cli", "reproduce", "-o",
+        cmd = [sys.executable, "-m", "starsmear", "reproduce", "-o",
                os.path.join(tmp, "out"), "--frames", str(frames), "--no-progress"]
         t0 = time.perf_counter()
         res = subprocess.run(cmd, capture_output=True, text=True)
@@ -323,7 +323,7 @@ def run_bench(*, quick: bool = False, seed: int = 0, reproduce_frames: int | Non
               sections: tuple[str, ...] = ("render", "templates", "extract", "fullframe",
                                            "crlb", "reproduce")) -> str:
     """Run the benchmark and return the Markdown report."""
-    from sim.sensor import Sensor
+    from starsmear.sim.sensor import Sensor
 
     sensor = Sensor()
     rep = 3 if quick else 9

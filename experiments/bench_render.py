@@ -28,14 +28,14 @@ def _median_ms(fn, repeat):
 
 
 def main() -> None:
-    from sim.adc import quantize
-    from sim.attitude import AngularMotion
-    from sim.noise import DetectorEffects, expected_charge, shot_and_read, standard_normal
-    from sim.render import render, star_signal
-    from sim.scene import Scene
-    from sim.sensor import Sensor
-    from sim.smear import accumulate
-    from sim.windows import render_windows
+    from starsmear.sim.adc import quantize
+    from starsmear.sim.attitude import AngularMotion
+    from starsmear.sim.noise import DetectorEffects, expected_charge, shot_and_read, standard_normal
+    from starsmear.sim.render import render, star_signal
+    from starsmear.sim.scene import Scene
+    from starsmear.sim.sensor import Sensor
+    from starsmear.sim.smear import accumulate
+    from starsmear.sim.windows import render_windows
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=15)
@@ -89,9 +89,9 @@ def main() -> None:
 
 
 def _window_stages(sc, s, centres, N, repeat, total):
-    from sim.adc import quantize
-    from sim.noise import DetectorEffects, expected_charge, shot_and_read
-    from sim.windows import window_origins, window_signal
+    from starsmear.sim.adc import quantize
+    from starsmear.sim.noise import DetectorEffects, expected_charge, shot_and_read
+    from starsmear.sim.windows import window_origins, window_signal
 
     org, _ = window_origins(centres, N, s)
     eff = DetectorEffects()
@@ -116,26 +116,26 @@ def _runner_case(repeat):
     """render_windows as experiments.runner.simulate_frame calls it (Table 2, 3 deg/s, 86 ms)."""
     from pathlib import Path
 
-    import sim.windows
-    from experiments import runner
-    from experiments.grid import load_grid
+    import starsmear.sim.windows
+    from starsmear.experiments import runner
+    from starsmear.experiments.grid import load_grid
 
     grid = load_grid(Path(__file__).with_name("table2.toml"))
     cond = max(grid.conditions(), key=lambda c: c.rate_deg_s)
     calls = []
-    real = sim.windows.render_windows
+    real = starsmear.sim.windows.render_windows
 
     def spy(*args, **kw):
         calls.append(args)
         return real(*args, **kw)
 
     sensor = grid.make_sensor()
-    sim.windows.render_windows = spy
+    starsmear.sim.windows.render_windows = spy
     try:
         for k in range(5):
             runner.simulate_frame(grid, cond, k, sensor=sensor)
     finally:
-        sim.windows.render_windows = real
+        starsmear.sim.windows.render_windows = real
     seeds = iter(range(10**6))
     ts = [_median_ms(lambda c=c: real(*c, rng=next(seeds)), repeat) for c in calls]
     n, N = len(calls[0][2]), calls[0][3]

@@ -25,15 +25,15 @@ import tempfile
 import time
 from pathlib import Path
 
-from experiments.sweep import ONE_THREAD_VARS
+from starsmear.experiments.sweep import ONE_THREAD_VARS
 
 _ONE_THREAD = {k: "1" for k in ONE_THREAD_VARS}
 
 
 _RUN = """
 import sys
-from experiments.grid import Grid
-from experiments.sweep import run_sweep
+from starsmear.experiments.grid import Grid
+from starsmear.experiments.sweep import run_sweep
 g = Grid(rates_deg_s=(1.0, 3.0), exposures_ms=(50.0, 86.0), methods=tuple(sys.argv[1].split(",")),
          frames=int(sys.argv[2]))
 run_sweep(g, sys.argv[5], workers=int(sys.argv[3]), chunk_frames=int(sys.argv[4]),

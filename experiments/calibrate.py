@@ -20,10 +20,10 @@ PAPER_RATE, PAPER_ERR = 0.97, 10.14
 
 
 def _cell(q: float, ppm: float, frames: int, workers: int) -> dict:
-    from experiments.grid import Grid
-    from experiments.reproduce import load_tables
-    from experiments.results_io import read_rows
-    from experiments.sweep import run_sweep
+    from starsmear.experiments.grid import Grid
+    from starsmear.experiments.reproduce import load_tables
+    from starsmear.experiments.results_io import read_rows
+    from starsmear.experiments.sweep import run_sweep
 
     t5 = load_tables()[5]
     grid = Grid(rates_deg_s=(3.1,), exposures_ms=(50.0,), methods=("simple",), frames=frames,

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.errors import StarsmearError
+from starsmear.core.errors import StarsmearError
 
 __all__ = ["Grid", "Condition", "load_grid", "condition_seed"]
 
@@ -117,13 +117,13 @@ class Grid:
             raise StarsmearError("grid: paper_exposures_ms must match exposures_ms")
         if self.window_px < 0 or self.max_tracked < 0:
             raise StarsmearError("grid: window_px and max_tracked must not be negative")
-        from extract.registry import METHODS
+        from starsmear.extract.registry import METHODS
 
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown:
             raise StarsmearError(f"grid: unknown method(s) {unknown}; known: {sorted(METHODS)}")
         if self.sensor:
-            from sim.sensor import Sensor
+            from starsmear.sim.sensor import Sensor
 
             Sensor.from_mapping(self.sensor)  # validate now, with a clear message
 
@@ -133,7 +133,7 @@ class Grid:
                                                  self.rate_axis_deg)]
 
     def make_sensor(self):
-        from sim.sensor import Sensor
+        from starsmear.sim.sensor import Sensor
 
         return Sensor.from_mapping(self.sensor)
 
@@ -163,7 +163,7 @@ class Grid:
 
 def load_grid(path: str | Path, **overrides) -> Grid:
     """Read a grid TOML file; ``overrides`` (not None) replace its keys."""
-    from sim.tomlfile import read_toml
+    from starsmear.core.tomlfile import read_toml
 
     data = read_toml(path, kind="grid")
     data.update({k: v for k, v in overrides.items() if v is not None})

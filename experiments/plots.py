@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.errors import StarsmearError
+from starsmear.core.errors import StarsmearError
 
 __all__ = ["plot_sweep", "plot_frame_errors"]
 

@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.grid import Grid
-from experiments.results_io import write_rows
-from experiments.runner import summary_rows
-from experiments.sweep import parts_dir, read_records, run_sweep
-from sim.errors import StarsmearError
+from starsmear.core.errors import StarsmearError
+from starsmear.experiments.grid import Grid
+from starsmear.experiments.results_io import write_rows
+from starsmear.experiments.runner import summary_rows
+from starsmear.experiments.sweep import parts_dir, read_records, run_sweep
 
 __all__ = ["run_reproduce", "load_tables", "paper_rows", "PAPER_COLUMNS", "EXTRA_METHODS"]
 
@@ -131,8 +131,8 @@ def run_reproduce(out_dir: str | Path, *, frames: int = 100, seed: int = 0,
     ours = [all_rows[(p["table"], f"{p['angular_rate_deg_s']:g}/{p['exposure_ms']:g}")]
             for p in paper]
     write_rows(ours, PAPER_COLUMNS, out / "tables.csv")
-    from experiments.plots import plot_frame_errors
-    from experiments.report import write_report, write_table_md
+    from starsmear.experiments.plots import plot_frame_errors
+    from starsmear.experiments.report import write_report, write_table_md
 
     for t in range(2, 8):
         write_table_md(t, [r for r in ours if r["table"] == t], tables[t], out / f"table{t}.md")

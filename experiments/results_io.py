@@ -8,7 +8,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from sim.errors import StarsmearError
+from starsmear.core.errors import StarsmearError
 
 __all__ = ["write_rows", "read_rows", "format_value"]
 

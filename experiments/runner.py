@@ -33,9 +33,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from experiments.grid import Condition, Grid, condition_seed
-from experiments.scoring import SUMMARY_COLUMNS, FrameScore, score_frame, summarise
-from experiments.wahba import RAD_TO_ARCSEC
+from starsmear.core.units import RAD_TO_ARCSEC
+from starsmear.experiments.grid import Condition, Grid, condition_seed
+from starsmear.pipeline.scoring import SUMMARY_COLUMNS, FrameScore, score_frame, summarise
 
 __all__ = ["run_chunk", "simulate_frame", "write_results", "RESULT_COLUMNS", "start_pointing"]
 
@@ -73,7 +73,7 @@ def _tune_allocator() -> bool:
 
 @lru_cache(maxsize=2)
 def _catalog():
-    from catalog.load import load_catalog
+    from starsmear.catalog.load import load_catalog
 
     return load_catalog()
 
@@ -86,7 +86,7 @@ def start_pointing(seed: int) -> tuple[float, float, float]:
 
 
 def _tracking_config(grid: Grid):
-    from extract.tracking import TrackingConfig
+    from starsmear.extract.tracking import TrackingConfig
 
     kw = dict(grid.tracking)
     if grid.window_px:
@@ -94,7 +94,7 @@ def _tracking_config(grid: Grid):
     try:
         return TrackingConfig(**kw)
     except TypeError as exc:
-        from sim.errors import StarsmearError
+        from starsmear.core.errors import StarsmearError
 
         raise StarsmearError(f"grid [tracking]: {exc}") from None
 
@@ -105,17 +105,18 @@ def simulate_frame(grid: Grid, cond: Condition, k: int, *, sensor=None, catalog=
     Returns a dict with windows, origins, the FrameContext, true positions,
     the guide stars' catalog vectors and the true attitude.
     """
-    from extract.context import FrameContext
-    from extract.tracking import plan_windows
-    from sim.attitude import AngularMotion, attitude_from_radec_roll, propagate
-    from sim.camera import project
-    from sim.scene import Scene
-    from sim.windows import render_windows
+    from starsmear.extract.context import FrameContext
+    from starsmear.extract.tracking import plan_windows
+    from starsmear.sim.attitude import AngularMotion, attitude_from_radec_roll, propagate
+    from starsmear.sim.camera import project
+    from starsmear.sim.scene import Scene
+    from starsmear.sim.windows import render_windows
 
     sensor = sensor or grid.make_sensor()
     catalog = catalog if catalog is not None else _catalog()
-    from catalog.field import stars_in_field
-    from catalog.stars import DEFAULT_EPOCH, DEFAULT_EPOCH_JYEAR_TT, JULIAN_YEAR_S
+    from starsmear.catalog.stars import DEFAULT_EPOCH_JYEAR_TT, JULIAN_YEAR_S
+    from starsmear.core.conventions import DEFAULT_EPOCH
+    from starsmear.sim.field import stars_in_field
 
     omega = cond.omega_rad_s()
     motion = AngularMotion.constant(omega)
@@ -165,9 +166,9 @@ def _scoring_sensor(grid: Grid, sensor):
 
 def run_chunk(grid_map: dict, cond_index: int, frame_start: int, frame_stop: int) -> list[dict]:
     """Per-frame, per-method records of frames [start, stop) of one condition."""
-    from experiments.scoring import angular_distance_error
-    from extract.registry import get_method
-    from sim.camera import unproject
+    from starsmear.extract.registry import get_method
+    from starsmear.pipeline.scoring import angular_distance_error
+    from starsmear.sim.camera import unproject
 
     _tune_allocator()
     grid = Grid(**grid_map)
@@ -238,6 +239,6 @@ def summary_rows(grid: Grid, records: list[dict]) -> list[dict]:
 
 
 def write_results(grid: Grid, records: list[dict], path) -> None:
-    from experiments.results_io import write_rows
+    from starsmear.experiments.results_io import write_rows
 
     write_rows(summary_rows(grid, records), RESULT_COLUMNS, path)

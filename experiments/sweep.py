@@ -26,9 +26,9 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from experiments.grid import Grid
-from experiments.progress import Progress
-from sim.errors import StarsmearError
+from starsmear.core.errors import StarsmearError
+from starsmear.experiments.grid import Grid
+from starsmear.experiments.progress import Progress
 
 __all__ = ["run_sweep", "read_records", "parts_dir", "tasks_of"]
 
@@ -99,7 +99,7 @@ def _prepare(grid: Grid, results: Path, *, resume: bool, overwrite: bool,
     return pdir, tasks
 
 
-_WARM_MODULE = "experiments.worker_warmup"
+_WARM_MODULE = "starsmear.experiments.worker_warmup"
 ONE_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
@@ -196,7 +196,7 @@ def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = N
     start_method = "spawn"
     if missing and warm_workers and not in_process and scheduler is None and start_warm_forkserver():
         start_method = "forkserver"
-    from experiments.runner import run_chunk, write_results
+    from starsmear.experiments.runner import run_chunk, write_results
 
     gmap = asdict(grid)
     bar = Progress(len(tasks), label, done=len(tasks) - len(missing),
@@ -223,7 +223,7 @@ def _run_on_dask(grid: Grid, gmap: dict, missing: list, pdir: Path, bar: Progres
     import dask
     from dask.distributed import as_completed
 
-    from experiments.runner import run_chunk
+    from starsmear.experiments.runner import run_chunk
 
     # the method is read whenever a nanny starts a worker process, also when it restarts a lost one
     with dask.config.set({"distributed.worker.multiprocessing-method": start_method}):

@@ -42,9 +42,9 @@ import math
 
 import numpy as np
 
-from extract.model import smeared_model
-from sim.errors import StarsmearError
-from sim.sensor import Sensor
+from starsmear.core.errors import StarsmearError
+from starsmear.extract.model import smeared_model
+from starsmear.sim.sensor import Sensor
 
 __all__ = ["CRLB_DTYPE", "pixelated_streak", "fisher_information", "position_crlb",
            "crlb_for_truth", "along_across"]

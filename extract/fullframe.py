@@ -96,12 +96,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.special import erf
 
-from extract import _coarse_kernels as _coarse
-from extract import _patch_kernels as _patch
-from extract.context import FrameContext
-from extract.detections import FLAG_EDGE, FLAG_SATURATED, empty_detections
-from extract.template import smeared_gaussian
-from sim.errors import StarsmearError
+from starsmear.core.errors import StarsmearError
+from starsmear.extract import _coarse_kernels as _coarse
+from starsmear.extract import _patch_kernels as _patch
+from starsmear.extract.context import FrameContext
+from starsmear.extract.detections import FLAG_EDGE, FLAG_SATURATED, empty_detections
+from starsmear.extract.template import smeared_gaussian
 
 __all__ = ["FullFrameConfig", "LineFilter", "detect_streaks", "line_filter_tables",
            "streak_kernel"]

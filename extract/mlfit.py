@@ -29,11 +29,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from extract.context import FrameContext
-from extract.detections import FLAG_FIT_FAILED, empty_detections
-from extract.model import smeared_model
-from extract.streak import StreakConfig, StreakExtractor
-from sim.errors import StarsmearError
+from starsmear.core.errors import StarsmearError
+from starsmear.extract.context import FrameContext
+from starsmear.extract.detections import FLAG_FIT_FAILED, empty_detections
+from starsmear.extract.model import smeared_model
+from starsmear.extract.streak import StreakConfig, StreakExtractor
 
 __all__ = ["MLFitConfig", "MLFitExtractor"]
 

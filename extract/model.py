@@ -14,7 +14,7 @@ import math
 import numpy as np
 from scipy.special import ndtr
 
-from sim.errors import StarsmearError
+from starsmear.core.errors import StarsmearError
 
 __all__ = ["smeared_model"]
 

@@ -2,7 +2,7 @@
 
 The CLI, the experiments and the benchmarks all obtain methods here::
 
-    from extract.registry import get_method, METHODS
+    from starsmear.extract.registry import get_method, METHODS
     method = get_method("simple", offset_dn=4)
     det = method.extract(windows, origins, ctx)
 
@@ -29,7 +29,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from sim.errors import StarsmearError
+from starsmear.core.errors import StarsmearError
 
 __all__ = ["Extractor", "METHODS", "get_method", "register", "method_names"]
 
@@ -46,11 +46,11 @@ class Extractor(Protocol):
 
 
 _BUILTIN: dict[str, tuple[str, str]] = {
-    "traditional": ("extract.traditional", "TraditionalExtractor"),
-    "simple": ("extract.correlation", "SimpleTemplateExtractor"),
-    "complex": ("extract.correlation", "ComplexTemplateExtractor"),
-    "streak": ("extract.streak", "StreakExtractor"),
-    "mlfit": ("extract.mlfit", "MLFitExtractor"),
+    "traditional": ("starsmear.extract.traditional", "TraditionalExtractor"),
+    "simple": ("starsmear.extract.correlation", "SimpleTemplateExtractor"),
+    "complex": ("starsmear.extract.correlation", "ComplexTemplateExtractor"),
+    "streak": ("starsmear.extract.streak", "StreakExtractor"),
+    "mlfit": ("starsmear.extract.mlfit", "MLFitExtractor"),
 }
 _REGISTERED: dict[str, type] = {}
 

@@ -31,16 +31,16 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from extract.context import FrameContext
-from extract.detections import (
+from starsmear.core.errors import StarsmearError
+from starsmear.extract.context import FrameContext
+from starsmear.extract.detections import (
     FLAG_EDGE,
     FLAG_REJECTED,
     FLAG_SATURATED,
     start_batch,
 )
-from extract.template import smeared_gaussian
-from extract.traditional import robust_background
-from sim.errors import StarsmearError
+from starsmear.extract.template import smeared_gaussian
+from starsmear.extract.traditional import robust_background
 
 __all__ = ["StreakConfig", "StreakExtractor", "full_template"]
 

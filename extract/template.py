@@ -27,8 +27,8 @@ import math
 import numpy as np
 from scipy.special import erf
 
-from sim.errors import StarsmearError
-from sim.sensor import Sensor
+from starsmear.core.errors import StarsmearError
+from starsmear.sim.sensor import Sensor
 
 __all__ = [
     "round_half_away",

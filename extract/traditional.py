@@ -18,15 +18,15 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from extract.context import FrameContext
-from extract.detections import (
+from starsmear.core.errors import StarsmearError
+from starsmear.extract.context import FrameContext
+from starsmear.extract.detections import (
     FLAG_EDGE,
     FLAG_MULTIPLE,
     FLAG_NOTHING,
     FLAG_SATURATED,
     start_batch,
 )
-from sim.errors import StarsmearError
 
 __all__ = ["TraditionalConfig", "TraditionalExtractor", "robust_background"]
 

@@ -23,7 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
-from sim.camera import rotated_pixels
+from starsmear.sim.camera import rotated_pixels
 
 _SQRT1_2 = 0.70710678118654752440
 

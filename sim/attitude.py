@@ -25,32 +25,15 @@ import numpy as np
 from numba import njit
 from scipy.spatial.transform import Rotation
 
-from sim.errors import StarsmearError
+from starsmear.core.errors import StarsmearError
+from starsmear.core.units import unit_to_radec
 
 __all__ = [
     "AngularMotion",
     "attitude_from_radec_roll",
     "radec_roll_from_attitude",
-    "radec_to_unit",
-    "unit_to_radec",
     "propagate",
 ]
-
-
-def radec_to_unit(ra_rad, dec_rad) -> np.ndarray:
-    """Unit vectors (..., 3) of ICRS directions given in radians."""
-    ra = np.asarray(ra_rad, dtype=float)
-    dec = np.asarray(dec_rad, dtype=float)
-    cd = np.cos(dec)
-    return np.stack([cd * np.cos(ra), cd * np.sin(ra), np.sin(dec)], axis=-1)
-
-
-def unit_to_radec(v) -> tuple[np.ndarray, np.ndarray]:
-    """RA in [0, 2 pi) and Dec (radians) of vectors (..., 3)."""
-    v = np.asarray(v, dtype=float)
-    ra = np.mod(np.arctan2(v[..., 1], v[..., 0]), 2 * np.pi)
-    dec = np.arctan2(v[..., 2], np.hypot(v[..., 0], v[..., 1]))
-    return ra, dec
 
 
 def attitude_from_radec_roll(ra_rad: float, dec_rad: float, roll_rad: float = 0.0) -> np.ndarray:

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from sim.sensor import Sensor
+from starsmear.sim.sensor import Sensor
 
 __all__ = ["DetectorEffects", "FixedPatterns", "fixed_patterns", "dark_map", "expected_charge",
            "shot_and_read", "standard_normal", "cosmic_charge", "exact_poisson_range",

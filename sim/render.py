@@ -22,14 +22,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.adc import quantize
-from sim.attitude import propagate, unit_to_radec
-from sim.frame import Frame, empty_truth
-from sim.noise import DetectorEffects, cosmic_charge, expected_charge, shot_and_read
-from sim.photometry import electron_rate
-from sim.scene import Scene
-from sim.sensor import Sensor
-from sim.smear import accumulate, draw_paths, positions, sample_paths
+from starsmear.core.units import unit_to_radec
+from starsmear.sim.adc import quantize
+from starsmear.sim.attitude import propagate
+from starsmear.sim.frame import Frame, empty_truth
+from starsmear.sim.noise import DetectorEffects, cosmic_charge, expected_charge, shot_and_read
+from starsmear.sim.photometry import electron_rate
+from starsmear.sim.scene import Scene
+from starsmear.sim.sensor import Sensor
+from starsmear.sim.smear import accumulate, draw_paths, positions, sample_paths
 
 __all__ = ["render", "StarSignal", "star_signal", "normalize_rng"]
 
@@ -163,7 +164,7 @@ def _truth(scene: Scene, sensor: Sensor, idx, u, flux, peak) -> np.ndarray:
 def _positions_at(u, C, motion, sensor, t_each):
     """Position of star i at its own time t_each[i]."""
     Cs = propagate(C, motion, np.asarray(t_each, dtype=float))  # (n, 3, 3)
-    from sim.camera import project
+    from starsmear.sim.camera import project
     return project(sensor, np.einsum("nij,nj->ni", Cs, u))
 
 

@@ -14,14 +14,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from catalog.field import DEFAULT_GUIDE_MAG_RANGE, FieldStars
-from catalog.stars import DEFAULT_EPOCH
-from sim.attitude import AngularMotion, attitude_from_radec_roll, propagate
-from sim.camera import unproject
-from sim.errors import StarsmearError
-from sim.sensor import Sensor
+from starsmear.core.conventions import DEFAULT_EPOCH, DEFAULT_GUIDE_MAG_RANGE
+from starsmear.core.errors import StarsmearError
+from starsmear.sim.attitude import AngularMotion, attitude_from_radec_roll, propagate
+from starsmear.sim.camera import unproject
+from starsmear.sim.field import FieldStars
+from starsmear.sim.sensor import Sensor
 
-__all__ = ["Scene", "scene_sequence", "shift_motion", "DEFAULT_EPOCH", "epoch_plus"]
+__all__ = ["Scene", "scene_sequence", "shift_motion", "epoch_plus"]
 
 log = logging.getLogger(__name__)
 
@@ -103,10 +103,10 @@ class Scene:
 
         ``catalog`` defaults to ``catalog.load.load_catalog()`` (Hipparcos-2).
         """
-        from catalog.field import stars_in_field
+        from starsmear.sim.field import stars_in_field
 
         if catalog is None:
-            from catalog.load import load_catalog
+            from starsmear.catalog.load import load_catalog
             catalog = load_catalog()
         motion = motion or AngularMotion()
         epoch = epoch or DEFAULT_EPOCH
@@ -160,9 +160,9 @@ def scene_sequence(ra_rad: float, dec_rad: float, roll_rad: float = 0.0, *, sens
     if frames > 1 and (not np.isfinite(interval_s) or interval_s < exposure_s):
         raise StarsmearError("the frame interval must be finite and at least the exposure")
     if catalog is None:
-        from catalog.load import load_catalog
+        from starsmear.catalog.load import load_catalog
         catalog = load_catalog()
-    from catalog.field import stars_in_field
+    from starsmear.sim.field import stars_in_field
 
     motion = motion or AngularMotion()
     epoch = epoch or DEFAULT_EPOCH

@@ -28,9 +28,9 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.special import ndtr
 
-from sim.attitude import AngularMotion, propagate
-from sim.camera import project_rotated
-from sim.sensor import Sensor
+from starsmear.sim.attitude import AngularMotion, propagate
+from starsmear.sim.camera import project_rotated
+from starsmear.sim.sensor import Sensor
 
 __all__ = ["Paths", "positions", "sample_paths", "substep_times", "substep_count", "path_substeps",
            "draw_paths", "accumulate", "fast_ndtr", "profiles", "profile_table", "table_reach_px",

@@ -16,9 +16,9 @@ import numpy as np
 from astropy.io import fits
 from astropy.wcs import WCS, Sip
 
-from sim.attitude import unit_to_radec
-from sim.camera import distort, undistort
-from sim.sensor import Sensor
+from starsmear.core.units import unit_to_radec
+from starsmear.sim.camera import distort, undistort
+from starsmear.sim.sensor import Sensor
 
 __all__ = ["make_wcs", "wcs_header", "SipFit"]
 

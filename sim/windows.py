@@ -48,17 +48,22 @@ from collections.abc import Callable
 
 import numpy as np
 
-from sim._window_kernels import draw_pairs, near_windows, origins_on_detector, window_pairs
-from sim.adc import quantize
-from sim.attitude import propagate
-from sim.camera import camera_constants
-from sim.errors import StarsmearError
-from sim.frame import empty_truth
-from sim.noise import DetectorEffects, cosmic_charge, expected_charge, shot_and_read
-from sim.render import _truth, normalize_rng, on_detector_peak, star_rates
-from sim.scene import Scene
-from sim.sensor import Sensor
-from sim.smear import (
+from starsmear.core.errors import StarsmearError
+from starsmear.sim._window_kernels import (
+    draw_pairs,
+    near_windows,
+    origins_on_detector,
+    window_pairs,
+)
+from starsmear.sim.adc import quantize
+from starsmear.sim.attitude import propagate
+from starsmear.sim.camera import camera_constants
+from starsmear.sim.frame import empty_truth
+from starsmear.sim.noise import DetectorEffects, cosmic_charge, expected_charge, shot_and_read
+from starsmear.sim.render import _truth, normalize_rng, on_detector_peak, star_rates
+from starsmear.sim.scene import Scene
+from starsmear.sim.sensor import Sensor
+from starsmear.sim.smear import (
     _DIRECT_MAX_SUBSTEPS,
     NSIGMA,
     Paths,

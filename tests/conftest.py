@@ -22,7 +22,7 @@ def _cache_dir(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def hipparcos(_cache_dir):
-    from catalog.hipparcos import load_hipparcos
+    from starsmear.catalog.hipparcos import load_hipparcos
 
     return load_hipparcos()
 
@@ -30,7 +30,7 @@ def hipparcos(_cache_dir):
 @pytest.fixture()
 def run_cli(capsys):
     """Run ``starsmear`` in-process; returns (exit code, stdout, stderr)."""
-    from experiments.cli import main
+    from starsmear.cli.main import main
 
     def run(*argv):
         try:

@@ -15,7 +15,7 @@ import math
 import numpy as np
 from scipy.special import erf
 
-from sim.sensor import Sensor
+from starsmear.sim.sensor import Sensor
 
 DEG = math.pi / 180.0
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from experiments.bench import run_bench
+from starsmear.experiments.bench import run_bench
 
 
 def test_bench_templates_and_crlb_sections_run():

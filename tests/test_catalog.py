@@ -8,14 +8,15 @@ from astropy import units as u
 from astropy.coordinates import SkyCoord
 from astropy.time import Time
 
-from catalog.field import stars_in_field
-from catalog.hipparcos import hipparcos_path, load_hipparcos, parse_hip2
-from catalog.photometry import teff_from_bv
-from catalog.user import read_user_catalog
-from sim.attitude import attitude_from_radec_roll, unit_to_radec
-from sim.camera import project
-from sim.errors import StarsmearError
-from sim.sensor import Sensor
+from starsmear.catalog.hipparcos import hipparcos_path, load_hipparcos, parse_hip2
+from starsmear.catalog.photometry import teff_from_bv
+from starsmear.catalog.user import read_user_catalog
+from starsmear.core.errors import StarsmearError
+from starsmear.core.units import unit_to_radec
+from starsmear.sim.attitude import attitude_from_radec_roll
+from starsmear.sim.camera import project
+from starsmear.sim.field import stars_in_field
+from starsmear.sim.sensor import Sensor
 
 EPOCH = "2021-07-31T16:00:00"
 
@@ -81,7 +82,8 @@ def test_proper_motion_matches_astropy_apply_space_motion(hipparcos, hip):
 def test_default_epoch_julian_year_is_astropys():
     from astropy.time import Time
 
-    from catalog.stars import DEFAULT_EPOCH, DEFAULT_EPOCH_JYEAR_TT, julian_year_tt
+    from starsmear.catalog.stars import DEFAULT_EPOCH_JYEAR_TT, julian_year_tt
+    from starsmear.core.conventions import DEFAULT_EPOCH
 
     ref = Time(DEFAULT_EPOCH, format="isot", scale="utc").tt.jyear
     assert abs(DEFAULT_EPOCH_JYEAR_TT - ref) < 1e-12  # 30 us

@@ -91,7 +91,7 @@ def test_bad_options_exit_2_without_traceback(tmp_path):
     for argv in (["catalog", "--ra", "x", "--dec", "1"], ["catalog", "--dec", "1"],
                  ["catalog", "--ra", "1", "--dec", "1", "--epoch", "yesterday"],
                  ["catalog", "--ra", "nan", "--dec", "1"], ["nosuchcommand"]):
-        p = subprocess.run([sys.executable, "-m", "experiments.cli", *argv], capture_output=True,
+        p = subprocess.run([sys.executable, "-m", "starsmear", *argv], capture_output=True,
                            text=True, env=env, cwd=tmp_path, timeout=120)
         assert p.returncode == 2, argv
         assert p.stderr.startswith("starsmear: error: "), p.stderr

@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 from scipy.special import erf
 
-from extract.context import FrameContext
-from extract.crlb import along_across, fisher_information, position_crlb
-from extract.registry import get_method
-from sim.sensor import Sensor
+from starsmear.extract.context import FrameContext
+from starsmear.extract.crlb import along_across, fisher_information, position_crlb
+from starsmear.extract.registry import get_method
+from starsmear.sim.sensor import Sensor
 
 
 def test_read_noise_limit_matches_continuous_gaussian():

@@ -10,7 +10,7 @@ import pytest
 
 @pytest.fixture(scope="module")
 def frame(tmp_path_factory):
-    from experiments.cli import main
+    from starsmear.cli.main import main
 
     d = tmp_path_factory.mktemp("frame")
     path = d / "f.fits"
@@ -23,7 +23,7 @@ def frame(tmp_path_factory):
 @pytest.mark.parametrize("method", ["traditional", "simple", "complex", "streak", "mlfit"])
 @pytest.mark.parametrize("windows", ["truth", "predicted"])
 def test_extract_columns_and_accuracy(run_cli, frame, tmp_path, method, windows):
-    from sim.fitsio import read_frame
+    from starsmear.sim.fitsio import read_frame
 
     out = tmp_path / "det.csv"
     code, _, err = run_cli("extract", frame, "--method", method, "--windows", windows, "-o", out)
@@ -64,7 +64,7 @@ def test_extract_bad_input(run_cli, tmp_path, frame):
 
 
 def test_extract_help_lists_every_method(run_cli):
-    from extract.registry import METHODS
+    from starsmear.extract.registry import METHODS
 
     code, out, _ = run_cli("extract", "--help")
     assert code == 0 and all(m in out for m in METHODS)

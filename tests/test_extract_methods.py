@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from synth_windows import blur_from_rate, make_empty_windows, make_windows
 
-from extract.context import FrameContext
-from extract.detections import DETECTION_DTYPE, FLAG_MULTIPLE
-from extract.registry import METHODS, get_method
-from sim.sensor import Sensor
+from starsmear.extract.context import FrameContext
+from starsmear.extract.detections import DETECTION_DTYPE, FLAG_MULTIPLE
+from starsmear.extract.registry import METHODS, get_method
+from starsmear.sim.sensor import Sensor
 
 T_EXP = 0.086
 RATES = (0, 1, 3, 5, 10)
@@ -156,7 +156,7 @@ def test_mlfit_approaches_cramer_rao():
     # 1 deg/s (4.3 px streak), 30,000 e-: the rms error of mlfit per axis is
     # within 30 % of the CRB computed from the Fisher information of the
     # same model at the truth (Gaussian approximation of Poisson + read noise).
-    from extract.model import smeared_model
+    from starsmear.extract.model import smeared_model
     sensor = Sensor()
     b = blur_from_rate(sensor, 1, 30.0, T_EXP)
     n = 300

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from extract.template import (
+from starsmear.core.errors import StarsmearError
+from starsmear.extract.template import (
     accumulate_template,
     bresenham_line,
     complex_template,
@@ -15,8 +16,7 @@ from extract.template import (
     smeared_gaussian,
     static_template,
 )
-from sim.errors import StarsmearError
-from sim.sensor import Sensor
+from starsmear.sim.sensor import Sensor
 
 STATIC = np.array([[0, 1, 0], [1, 4, 1], [0, 1, 0]])   # hand-checkable, sum 8
 

@@ -7,19 +7,19 @@ import math
 import numpy as np
 import pytest
 
-from extract.context import FrameContext, boresight_blur_px
-from extract.registry import METHODS, Extractor, get_method
-from extract.tracking import (
+from starsmear.core.errors import StarsmearError
+from starsmear.extract.context import FrameContext, boresight_blur_px
+from starsmear.extract.registry import METHODS, Extractor, get_method
+from starsmear.extract.tracking import (
     TrackingConfig,
     cut_windows,
     plan_windows,
     streak_vectors_px,
     window_size_px,
 )
-from sim.attitude import attitude_from_radec_roll
-from sim.camera import unproject
-from sim.errors import StarsmearError
-from sim.sensor import Sensor
+from starsmear.sim.attitude import attitude_from_radec_roll
+from starsmear.sim.camera import unproject
+from starsmear.sim.sensor import Sensor
 
 SENSOR = Sensor()
 C = attitude_from_radec_roll(1.0, 0.5, 0.2)

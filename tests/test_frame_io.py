@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 from astropy.io import fits
 
-from sim.attitude import AngularMotion
-from sim.fitsio import read_frame, read_npz, write_fits, write_npz
-from sim.preview import write_png
-from sim.render import render
-from sim.scene import Scene
-from sim.sensor import Sensor
+from starsmear.sim.attitude import AngularMotion
+from starsmear.sim.fitsio import read_frame, read_npz, write_fits, write_npz
+from starsmear.sim.preview import write_png
+from starsmear.sim.render import render
+from starsmear.sim.scene import Scene
+from starsmear.sim.sensor import Sensor
 
 
 @pytest.fixture(scope="module")

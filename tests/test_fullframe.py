@@ -24,15 +24,15 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from experiments.runner import _catalog
-from extract.context import FrameContext
-from extract.detections import FLAG_EDGE
-from extract.fullframe import detect_streaks
-from extract.matching import match_truth
-from sim.attitude import AngularMotion
-from sim.render import render
-from sim.scene import Scene
-from sim.sensor import Sensor
+from starsmear.experiments.runner import _catalog
+from starsmear.extract.context import FrameContext
+from starsmear.extract.detections import FLAG_EDGE
+from starsmear.extract.fullframe import detect_streaks
+from starsmear.extract.matching import match_truth
+from starsmear.sim.attitude import AngularMotion
+from starsmear.sim.render import render
+from starsmear.sim.scene import Scene
+from starsmear.sim.sensor import Sensor
 
 
 def _isolated(tr, radius_px=12.0, dmag=2.5):

@@ -28,10 +28,10 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from extract import _coarse_kernels as coarse
-from extract import _patch_kernels as patch
-from extract.fullframe import _filters, line_filter_tables
-from extract.template import smeared_gaussian
+from starsmear.extract import _coarse_kernels as coarse
+from starsmear.extract import _patch_kernels as patch
+from starsmear.extract.fullframe import _filters, line_filter_tables
+from starsmear.extract.template import smeared_gaussian
 
 SIGMA = math.sqrt(0.98 ** 2 + 1.0 / 12.0)   # pixel-integrated spot of the default sensor
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from astropy.coordinates import SkyCoord
 
-from sim.attitude import (
+from starsmear.sim.attitude import (
     AngularMotion,
     attitude_from_radec_roll,
     propagate,
@@ -16,9 +16,9 @@ from sim.attitude import (
     radec_to_unit,
     unit_to_radec,
 )
-from sim.camera import project, unproject
-from sim.sensor import Sensor
-from sim.wcs import make_wcs
+from starsmear.sim.camera import project, unproject
+from starsmear.sim.sensor import Sensor
+from starsmear.sim.wcs import make_wcs
 
 SENSOR = Sensor()
 DISTORTED = dataclasses.replace(SENSOR, k1=-0.05, k2=0.01, k3=-0.002, p1=1e-4, p2=-2e-4)
@@ -44,7 +44,7 @@ def test_projection_matches_astropy_wcs(ra, dec, roll):
     from astropy.io import fits
     from astropy.wcs import WCS
 
-    from sim.wcs import wcs_header
+    from starsmear.sim.wcs import wcs_header
 
     C = attitude_from_radec_roll(np.radians(ra), np.radians(dec), np.radians(roll))
     w = WCS(fits.Header.fromstring(wcs_header(C, SENSOR).tostring()))  # via the header text
@@ -60,7 +60,7 @@ def test_projection_matches_astropy_wcs(ra, dec, roll):
 
 def test_angular_separations_match_skycoord(hipparcos):
     C = attitude_from_radec_roll(np.radians(83.8), np.radians(-5.4), np.radians(17.0))
-    from catalog.field import stars_in_field
+    from starsmear.sim.field import stars_in_field
 
     f = stars_in_field(hipparcos, C, SENSOR, epoch=2021.58, max_vmag=6.5, margin_px=0.0)
     x, y = project(SENSOR, f.u_icrs @ C.T)
@@ -161,7 +161,7 @@ def test_header_carries_a_cd_matrix_and_reads_back():
     from astropy.io import fits
     from astropy.wcs import WCS
 
-    from sim.wcs import wcs_header
+    from starsmear.sim.wcs import wcs_header
 
     C = attitude_from_radec_roll(np.radians(120.0), np.radians(-30.0), np.radians(25.0))
     for sensor in (SENSOR, DISTORTED):

@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 from scipy.stats import poisson
 
-from sim.adc import quantize
-from sim.attitude import AngularMotion
-from sim.noise import DetectorEffects, exact_poisson_range, fixed_patterns, shot_and_read
-from sim.render import render
-from sim.scene import Scene
-from sim.sensor import Sensor
-from sim.windows import render_windows
+from starsmear.sim.adc import quantize
+from starsmear.sim.attitude import AngularMotion
+from starsmear.sim.noise import DetectorEffects, exact_poisson_range, fixed_patterns, shot_and_read
+from starsmear.sim.render import render
+from starsmear.sim.scene import Scene
+from starsmear.sim.sensor import Sensor
+from starsmear.sim.windows import render_windows
 
 N = 400_000
 ON = DetectorEffects()
@@ -146,7 +146,7 @@ def test_noisy_windows_are_distributed_as_crops_of_the_full_frame():
 def test_box_muller_normals():
     from scipy import stats
 
-    from sim.noise import standard_normal
+    from starsmear.sim.noise import standard_normal
     rng = np.random.default_rng(9)  # seed 9: any fixed seed; tolerances are ~5 sigma
     n = 2_000_001  # odd: the last pair is cut
     z = standard_normal(rng, n).astype(float)

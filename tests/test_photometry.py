@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from sim.photometry import V_ZERO_POINT_W_M2_NM, electron_rate, rho_e, rho_e_black_body
-from sim.sensor import Sensor
+from starsmear.sim.photometry import V_ZERO_POINT_W_M2_NM, electron_rate, rho_e, rho_e_black_body
+from starsmear.sim.sensor import Sensor
 
 H, C, K = 6.62607015e-34, 2.99792458e8, 1.380649e-23
 # Bessell (1990) V, written out again here as the independent reference

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import io
 
-from experiments.progress import Progress
+from starsmear.experiments.progress import Progress
 
 
 def test_progress_bar_counts_and_eta():

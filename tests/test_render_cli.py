@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from astropy.io import fits
 
-from experiments.cli import main
-from sim.fitsio import read_frame
+from starsmear.cli.main import main
+from starsmear.sim.fitsio import read_frame
 
 BASE = ["render", "--ra", "80", "--dec", "30", "--rate", "3,0,1", "--exposure-ms", "50"]
 
@@ -55,7 +55,7 @@ def test_ideal_and_sequence(tmp_path):
 def test_bad_input_exit_2_no_file(tmp_path, extra):
     out = tmp_path / "bad.fits"
     args = BASE + ["-o", str(out)] + extra
-    r = subprocess.run([sys.executable, "-m", "experiments.cli"] + args, capture_output=True,
+    r = subprocess.run([sys.executable, "-m", "starsmear"] + args, capture_output=True,
                        text=True)
     assert r.returncode == 2
     assert r.stderr.startswith("starsmear: error:") and r.stderr.count("\n") == 1

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 from scipy.special import ndtr
 
-from sim.attitude import AngularMotion
-from sim.noise import DetectorEffects
-from sim.psf import GaussianSpot, encircled_energy_3x3
-from sim.render import render
-from sim.scene import Scene
-from sim.sensor import Sensor
+from starsmear.sim.attitude import AngularMotion
+from starsmear.sim.noise import DetectorEffects
+from starsmear.sim.psf import GaussianSpot, encircled_energy_3x3
+from starsmear.sim.render import render
+from starsmear.sim.scene import Scene
+from starsmear.sim.sensor import Sensor
 
 DARK = dataclasses.replace(Sensor(), background_e_per_px_per_s=0.0, dark_current_e_per_s=0.0)
 

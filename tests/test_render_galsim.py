@@ -6,9 +6,9 @@ import galsim
 import numpy as np
 import pytest
 
-from sim.render import render
-from sim.scene import Scene
-from sim.sensor import Sensor
+from starsmear.sim.render import render
+from starsmear.sim.scene import Scene
+from starsmear.sim.sensor import Sensor
 
 DARK = dataclasses.replace(Sensor(), background_e_per_px_per_s=0.0, dark_current_e_per_s=0.0)
 GSP = galsim.GSParams(kvalue_accuracy=1e-12, xvalue_accuracy=1e-12, folding_threshold=1e-8,

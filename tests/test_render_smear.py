@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from scipy.special import ndtr
 
-from sim.attitude import AngularMotion
-from sim.render import render
-from sim.scene import Scene
-from sim.sensor import Sensor
-from sim.smear import NSIGMA, Paths, accumulate, draw_paths, profiles, sample_paths
+from starsmear.sim.attitude import AngularMotion
+from starsmear.sim.render import render
+from starsmear.sim.scene import Scene
+from starsmear.sim.sensor import Sensor
+from starsmear.sim.smear import NSIGMA, Paths, accumulate, draw_paths, profiles, sample_paths
 
 SIGMA = Sensor().psf_sigma_px
 

@@ -6,12 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from sim.attitude import AngularMotion, propagate
-from sim.camera import project
-from sim.psf import SampledTrail, StraightTrail
-from sim.render import render
-from sim.scene import Scene
-from sim.sensor import Sensor
+from starsmear.sim.attitude import AngularMotion, propagate
+from starsmear.sim.camera import project
+from starsmear.sim.psf import SampledTrail, StraightTrail
+from starsmear.sim.render import render
+from starsmear.sim.scene import Scene
+from starsmear.sim.sensor import Sensor
 
 DARK = dataclasses.replace(Sensor(), background_e_per_px_per_s=0.0, dark_current_e_per_s=0.0)
 T = 0.05

@@ -7,14 +7,14 @@ import pytest
 from numba import njit
 from scipy.special import ndtr
 
-from sim._window_kernels import _profiles
-from sim.attitude import AngularMotion
-from sim.noise import DetectorEffects
-from sim.render import render
-from sim.scene import Scene
-from sim.sensor import Sensor
-from sim.smear import NSIGMA, profile_table, profiles, table_reach_px
-from sim.windows import NEGLIGIBLE_E, render_windows
+from starsmear.sim._window_kernels import _profiles
+from starsmear.sim.attitude import AngularMotion
+from starsmear.sim.noise import DetectorEffects
+from starsmear.sim.render import render
+from starsmear.sim.scene import Scene
+from starsmear.sim.sensor import Sensor
+from starsmear.sim.smear import NSIGMA, profile_table, profiles, table_reach_px
+from starsmear.sim.windows import NEGLIGIBLE_E, render_windows
 
 OFF = DetectorEffects.none()  # ideal + no background: the expected star electrons only
 
@@ -140,7 +140,7 @@ def _span_profiles(d, npx, sigma, integrated=True):
 
 
 def test_window_profiles_anywhere_and_bitwise_the_box_profiles():
-    from sim.smear import _direct_profiles
+    from starsmear.sim.smear import _direct_profiles
 
     sig = Sensor().psf_sigma_px
     rng = np.random.default_rng(11)  # arbitrary spot positions, far inside and outside

@@ -15,7 +15,7 @@ TIME = "time_100_frames_s"  # a wall-time measurement, the one column not fixed 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    from experiments.cli import main
+    from starsmear.cli.main import main
 
     a = tmp_path_factory.mktemp("rep_a")
     b = tmp_path_factory.mktemp("rep_b")
@@ -74,7 +74,7 @@ def test_outputs_exist_and_are_readable(runs):
 
 def test_same_seed_same_tables(runs, tmp_path):
     """Two runs with seed 0 give the same tables.csv (all but the wall-time column)."""
-    from experiments.cli import main
+    from starsmear.cli.main import main
 
     _, b = runs
     assert main(["reproduce", "-o", str(tmp_path), "--frames", "3", "--workers", "1",

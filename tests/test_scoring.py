@@ -7,11 +7,12 @@ import pytest
 from astropy.coordinates import SkyCoord
 from scipy.spatial.transform import Rotation
 
-from experiments.scoring import angular_distance_error, score_frame, summarise
-from experiments.wahba import RAD_TO_ARCSEC, attitude_error_arcsec, solve_wahba
-from sim.attitude import attitude_from_radec_roll, radec_to_unit
-from sim.camera import project
-from sim.sensor import Sensor
+from starsmear.core.units import RAD_TO_ARCSEC, radec_to_unit
+from starsmear.extract.attitude import attitude_error_arcsec, solve_wahba
+from starsmear.pipeline.scoring import angular_distance_error, score_frame, summarise
+from starsmear.sim.attitude import attitude_from_radec_roll
+from starsmear.sim.camera import project
+from starsmear.sim.sensor import Sensor
 
 EPS = np.radians(10.0 / 3600.0)  # a 10 arcsec perturbation
 

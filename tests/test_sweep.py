@@ -25,7 +25,7 @@ def _rows(path: Path) -> list[dict]:
 
 
 def _cli(*argv, **kw) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "experiments.cli", *map(str, argv)],
+    return subprocess.run([sys.executable, "-m", "starsmear", *map(str, argv)],
                           capture_output=True, text=True, timeout=kw.pop("timeout", 300), **kw)
 
 
@@ -52,7 +52,7 @@ def _start_and_kill(args: list, out: Path, *, n_parts: int, group: bool) -> list
     import psutil
 
     parts = out.with_name(out.name + ".parts")
-    p = subprocess.Popen([sys.executable, "-m", "experiments.cli", *args, "-o", str(out)],
+    p = subprocess.Popen([sys.executable, "-m", "starsmear", *args, "-o", str(out)],
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
@@ -102,10 +102,10 @@ def test_local_workers_are_forked_warm(tmp_path):
     script = tmp_path / "probe.py"
     script.write_text(
         "import multiprocessing, os, sys\n"
-        "from experiments.sweep import start_warm_forkserver\n\n"
+        "from starsmear.experiments.sweep import start_warm_forkserver\n\n"
         "def probe(q):\n"
-        "    q.put(('extract.mlfit' in sys.modules, os.environ.get('OMP_NUM_THREADS'),\n"
-        "           sys.modules['experiments.worker_warmup'].WARM))\n\n"
+        "    q.put(('starsmear.extract.mlfit' in sys.modules, os.environ.get('OMP_NUM_THREADS'),\n"
+        "           sys.modules['starsmear.experiments.worker_warmup'].WARM))\n\n"
         "if __name__ == '__main__':\n"
         "    os.environ['OMP_NUM_THREADS'] = '4'\n"
         "    assert start_warm_forkserver()\n"
@@ -113,7 +113,7 @@ def test_local_workers_are_forked_warm(tmp_path):
         "    q = ctx.Queue()\n"
         "    p = ctx.Process(target=probe, args=(q,))\n"
         "    p.start()\n"
-        "    print(*q.get(timeout=120), os.environ['OMP_NUM_THREADS'], 'extract.mlfit' in sys.modules)\n"
+        "    print(*q.get(timeout=120), os.environ['OMP_NUM_THREADS'], 'starsmear.extract.mlfit' in sys.modules)\n"
         "    p.join()\n")
     r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=180,
                        cwd=Path(__file__).resolve().parents[1])

@@ -15,9 +15,9 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from experiments.commands.common import atomic_output
-    from experiments.plots import plot_sweep
-    from experiments.results_io import read_rows
+    from starsmear.cli.common import atomic_output
+    from starsmear.experiments.plots import plot_sweep
+    from starsmear.experiments.results_io import read_rows
 
     rows = read_rows(args.results)
     out = Path(args.output) if args.output else Path(args.results).with_suffix(".png")

@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 
-from experiments.commands.common import add_pointing_arguments, finite_float, load_sensor
+from starsmear.cli.common import add_pointing_arguments, finite_float, load_sensor
 
 NAME = "catalog"
 HELP = "list the guide stars on the detector for a pointing (CSV: hip, ra_deg, dec_deg, vmag, x, y)"
@@ -27,12 +27,13 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from catalog.field import stars_in_field
-    from catalog.load import load_catalog
-    from catalog.stars import DEFAULT_EPOCH
-    from experiments.commands.common import atomic_output
-    from sim.attitude import attitude_from_radec_roll, unit_to_radec
-    from sim.camera import project
+    from starsmear.catalog.load import load_catalog
+    from starsmear.cli.common import atomic_output
+    from starsmear.core.conventions import DEFAULT_EPOCH
+    from starsmear.core.units import unit_to_radec
+    from starsmear.sim.attitude import attitude_from_radec_roll
+    from starsmear.sim.camera import project
+    from starsmear.sim.field import stars_in_field
 
     for name in ("ra", "dec", "roll", "mag_limit", "mag_bright"):
         finite_float(f"--{name.replace('_', '-')}", getattr(args, name))

@@ -27,7 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from experiments.wahba import RAD_TO_ARCSEC, attitude_error_arcsec, solve_wahba
+from starsmear.core.units import RAD_TO_ARCSEC
+from starsmear.extract.attitude import attitude_error_arcsec, solve_wahba
 
 __all__ = ["angular_distance_error", "FrameScore", "score_frame", "summarise", "SUMMARY_COLUMNS"]
 
@@ -99,7 +100,7 @@ def score_frame(*, ok: np.ndarray, x: np.ndarray, y: np.ndarray, x_true: np.ndar
         A different camera model for the measured vectors (e.g. with a
         calibration error); default ``sensor``.
     """
-    from sim.camera import unproject
+    from starsmear.sim.camera import unproject
 
     ok = np.asarray(ok, dtype=bool)
     n_guide = len(ok)

@@ -9,14 +9,14 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.commands.common import (
+from starsmear.cli.common import (
     add_pointing_arguments,
     atomic_output,
     finite_float,
     load_sensor,
     parse_rate,
 )
-from sim.errors import StarsmearError
+from starsmear.core.errors import StarsmearError
 
 NAME = "render"
 HELP = "render a star-sensor frame (FITS with WCS and a TRUTH table; optional PNG preview)"
@@ -61,10 +61,10 @@ def _check_space(paths: list[Path], bytes_each: int) -> None:
 
 
 def run(args) -> int:
-    from sim.attitude import AngularMotion
-    from sim.fitsio import write_fits
-    from sim.render import render
-    from sim.scene import scene_sequence
+    from starsmear.sim.attitude import AngularMotion
+    from starsmear.sim.fitsio import write_fits
+    from starsmear.sim.render import render
+    from starsmear.sim.scene import scene_sequence
 
     for name in ("ra", "dec", "roll"):
         finite_float(f"--{name}", getattr(args, name))
@@ -98,7 +98,7 @@ def run(args) -> int:
             tmp = stack.enter_context(atomic_output(paths[k], suffix=".fits"))
             write_fits(frame, tmp)
             if pngs:
-                from sim.preview import write_png
+                from starsmear.sim.preview import write_png
                 tmp_png = stack.enter_context(atomic_output(pngs[k], suffix=".png"))
                 write_png(frame, tmp_png)
             log.info("wrote %s (%d stars, %d guide)", paths[k], len(frame.truth),

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from starsmear.core.units import RAD_TO_ARCSEC
+
 __all__ = ["solve_wahba", "attitude_error_arcsec"]
 
-RAD_TO_ARCSEC = 180.0 / np.pi * 3600.0
 
 
 def solve_wahba(body: np.ndarray, ref: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:

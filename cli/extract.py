@@ -10,7 +10,7 @@ NAME = "extract"
 
 
 def _help() -> str:
-    from extract.registry import METHODS
+    from starsmear.extract.registry import METHODS
 
     return ("extract star centroids in the tracking windows (one per guide star) of a FITS "
             f"frame; methods: {', '.join(METHODS)}")
@@ -20,7 +20,7 @@ HELP = "extract star centroids in the tracking windows of a FITS frame (one row 
 
 
 def add_arguments(p) -> None:
-    from extract.registry import METHODS
+    from starsmear.extract.registry import METHODS
 
     p.description = _help()
     p.add_argument("frame", metavar="FRAME.fits", help="a frame written by `starsmear render`")
@@ -43,13 +43,13 @@ COLUMNS = ["hip", "x", "y", "ok", "window_opened", "x_true", "y_true", "window_x
 
 
 def run(args) -> int:
-    from experiments.commands.common import atomic_output, finite_float
-    from extract.context import FrameContext
-    from extract.registry import get_method
-    from extract.tracking import TrackingConfig, cut_windows, plan_windows
-    from sim.attitude import radec_to_unit
-    from sim.errors import StarsmearError
-    from sim.fitsio import read_frame
+    from starsmear.cli.common import atomic_output, finite_float
+    from starsmear.core.errors import StarsmearError
+    from starsmear.core.units import radec_to_unit
+    from starsmear.extract.context import FrameContext
+    from starsmear.extract.registry import get_method
+    from starsmear.extract.tracking import TrackingConfig, cut_windows, plan_windows
+    from starsmear.sim.fitsio import read_frame
 
     finite_float("--frame-interval-ms", args.frame_interval_ms, positive=True)
     if args.window_px is not None and args.window_px < 3:

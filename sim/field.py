@@ -6,15 +6,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from catalog.stars import StarTable, cone_search
-from sim.attitude import AngularMotion, propagate
-from sim.camera import project, unproject
-from sim.sensor import Sensor
+from starsmear.catalog.stars import StarTable, cone_search
+from starsmear.sim.attitude import AngularMotion, propagate
+from starsmear.sim.camera import project, unproject
+from starsmear.sim.sensor import Sensor
 
-__all__ = ["FieldStars", "stars_in_field", "DEFAULT_GUIDE_MAG_RANGE"]
-
-#: The paper's guide catalog: visual magnitudes -0.62 ... 6.38.
-DEFAULT_GUIDE_MAG_RANGE = (-0.62, 6.38)
+__all__ = ["FieldStars", "stars_in_field"]
 
 
 @dataclass(frozen=True, eq=False)

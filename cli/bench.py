@@ -9,12 +9,12 @@ HELP = ("benchmark render, templates, extraction and full-frame detection agains
 
 
 def add_arguments(p) -> None:
-    from experiments.bench import add_arguments as add
+    from starsmear.experiments.bench import add_arguments as add
 
     add(p)
 
 
 def run(args) -> int:
-    from experiments.bench import run as run_bench
+    from starsmear.experiments.bench import run as run_bench
 
     return run_bench(args)

@@ -20,8 +20,8 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from experiments.reproduce import run_reproduce
-    from sim.errors import StarsmearError
+    from starsmear.core.errors import StarsmearError
+    from starsmear.experiments.reproduce import run_reproduce
 
     if args.frames < 1:
         raise StarsmearError(f"--frames must be at least 1, got {args.frames}")

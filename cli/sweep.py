@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from sim.errors import StarsmearError
+from starsmear.core.errors import StarsmearError
 
 NAME = "sweep"
 HELP = ("run a grid of angular rates x exposures x methods (one row per cell), "
@@ -47,8 +47,8 @@ def add_arguments(p) -> None:
 
 
 def build_grid(args):
-    from experiments.grid import Grid
-    from sim.tomlfile import read_toml
+    from starsmear.core.tomlfile import read_toml
+    from starsmear.experiments.grid import Grid
 
     data: dict = {}
     if args.grid:
@@ -70,7 +70,7 @@ def build_grid(args):
     if args.seed is not None:
         data["seed"] = args.seed
     if args.sensor:
-        from sim.sensor import Sensor
+        from starsmear.sim.sensor import Sensor
 
         Sensor.from_toml(args.sensor)  # validate, with the sensor file's messages
         s = read_toml(args.sensor, kind="sensor")
@@ -83,7 +83,7 @@ def build_grid(args):
 
 
 def run(args) -> int:
-    from experiments.sweep import run_sweep
+    from starsmear.experiments.sweep import run_sweep
 
     if args.chunk_frames < 1:
         raise StarsmearError("--chunk-frames must be at least 1")

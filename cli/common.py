@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.errors import StarsmearError
+from starsmear.core.errors import StarsmearError
 
 
 def parse_rate(text: str) -> np.ndarray:
@@ -39,7 +39,7 @@ def finite_float(name: str, value: float, *, positive: bool = False,
 
 
 def load_sensor(path: str | None):
-    from sim.sensor import Sensor
+    from starsmear.sim.sensor import Sensor
 
     return Sensor() if path is None else Sensor.from_toml(path)
 

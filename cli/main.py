@@ -1,4 +1,4 @@
-"""The ``starsmear`` command line: one sub-command per module in ``experiments.commands``.
+"""The ``starsmear`` command line: one sub-command per module of ``starsmear.cli``.
 
 Each command module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and
 ``run(args) -> int``.  A :class:`sim.errors.StarsmearError` (or a bad
@@ -12,7 +12,7 @@ import importlib
 import logging
 import sys
 
-from sim.errors import StarsmearError
+from starsmear.core.errors import StarsmearError
 
 COMMANDS = ("catalog", "render", "extract", "reproduce", "sweep", "plot", "bench")
 
@@ -30,9 +30,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in COMMANDS:
         try:
-            mod = importlib.import_module(f"experiments.commands.{name}")
+            mod = importlib.import_module(f"starsmear.cli.{name}")
         except ModuleNotFoundError as exc:
-            if exc.name == f"experiments.commands.{name}":
+            if exc.name == f"starsmear.cli.{name}":
                 continue  # command not built yet
             raise
         p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP)
@@ -61,6 +61,3 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write("starsmear: interrupted\n")
         return 130
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

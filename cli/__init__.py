@@ -1,0 +1,1 @@
+"""starsmear.cli: the ``starsmear`` command line, one module per sub-command."""

@@ -1,0 +1,1 @@
+"""starsmear.core: the bottom layer -- errors, units, conventions, files; imports nothing of starsmear."""
