@@ -45,31 +45,25 @@ COLUMNS = ["hip", "x", "y", "ok", "window_opened", "x_true", "y_true", "window_x
 def run(args) -> int:
     from starsmear.cli.common import atomic_output, finite_float
     from starsmear.core.errors import StarsmearError
-    from starsmear.core.units import radec_to_unit
-    from starsmear.extract.context import FrameContext
-    from starsmear.extract.registry import get_method
-    from starsmear.extract.tracking import TrackingConfig, cut_windows, plan_windows
+    from starsmear.extract.tracking import TrackingConfig
+    from starsmear.pipeline import stages as st
+    from starsmear.pipeline.frame import FrameData
     from starsmear.sim.fitsio import read_frame
 
     finite_float("--frame-interval-ms", args.frame_interval_ms, positive=True)
     if args.window_px is not None and args.window_px < 3:
         raise StarsmearError("--window-px must be at least 3")
-    method = get_method(args.method)
+    pipe = st.Pipeline([st.GuideFromTruth(),
+                        st.Track(TrackingConfig(window_px=args.window_px), mode=args.windows),
+                        st.CutWindows(), st.Extract([args.method])])
     frame = read_frame(args.frame)
     if frame.ideal:
         raise StarsmearError(f"{args.frame} is an --ideal frame (expected electrons); "
                              "extract works on quantised frames")
-    guide = frame.guide
-    u = radec_to_unit(np.radians(guide["RA_DEG"]), np.radians(guide["DEC_DEG"]))
-    tw = plan_windows(frame.attitude_mid, u, frame.sensor, omega_rad_s=frame.motion.rate_rad_s,
-                      exposure_s=frame.exposure_s, frame_interval_s=args.frame_interval_ms * 1e-3,
-                      config=TrackingConfig(window_px=args.window_px), mode=args.windows,
-                      rng=args.seed)
-    windows = cut_windows(frame.pixels, tw.origins, tw.window_px)
-    ctx = FrameContext(sensor=frame.sensor, exposure_s=frame.exposure_s, blur_px=tw.blur_px,
-                       omega_rad_s=tw.omega_gyro_rad_s)
-    det = method.extract(windows, tw.origins, ctx)
-    row_of = {int(k): i for i, k in enumerate(tw.star_index)}
+    out = pipe.run(FrameData(sensor=frame.sensor, rng=np.random.default_rng(args.seed),
+                             frame=frame, frame_interval_s=args.frame_interval_ms * 1e-3))
+    guide, plan, det = frame.guide, out.plan, out.extractions[0].detections
+    row_of = {int(k): i for i, k in enumerate(plan.star_index)}
     with atomic_output(args.output) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(COLUMNS)
@@ -77,13 +71,13 @@ def run(args) -> int:
             i = row_of.get(gi)
             if i is None:  # the window would leave the detector: not opened
                 w.writerow([int(g["HIP"]), "", "", 0, 0, f"{g['X']:.4f}", f"{g['Y']:.4f}",
-                            "", "", tw.window_px, "", "", 0, ""])
+                            "", "", plan.window_px, "", "", 0, ""])
                 continue
             d = det[i]
             ok = bool(d["ok"])
             w.writerow([int(g["HIP"]), f"{d['x']:.4f}" if ok else "", f"{d['y']:.4f}" if ok else "",
-                        int(ok), 1, f"{g['X']:.4f}", f"{g['Y']:.4f}", int(tw.origins[i, 0]),
-                        int(tw.origins[i, 1]), tw.window_px,
+                        int(ok), 1, f"{g['X']:.4f}", f"{g['Y']:.4f}", int(plan.origins[i, 0]),
+                        int(plan.origins[i, 1]), plan.window_px,
                         f"{d['flux']:.2f}" if np.isfinite(d["flux"]) else "",
                         f"{d['peak']:.2f}" if np.isfinite(d["peak"]) else "", int(d["npix"]),
                         int(d["flags"])])

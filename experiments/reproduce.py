@@ -38,7 +38,7 @@ PAPER_METHODS = ("simple", "complex", "traditional")
 
 
 def _read_toml(name: str) -> dict:
-    with resources.files("experiments").joinpath(name).open("rb") as fh:
+    with resources.files("starsmear.experiments").joinpath(name).open("rb") as fh:
         return tomllib.load(fh)
 
 
@@ -56,7 +56,7 @@ def load_tables() -> dict[int, dict]:
 
 def paper_rows() -> list[dict]:
     """The paper's 18 rows (transcribed into experiments/data/paper_tables.csv)."""
-    with resources.files("experiments").joinpath("data/paper_tables.csv").open() as fh:
+    with resources.files("starsmear.experiments").joinpath("data/paper_tables.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     for r in rows:
         for k in PAPER_COLUMNS:

@@ -1,7 +1,6 @@
-"""Scoring of extracted centroids against the truth: eq (15), extraction rates,
-per-star errors and attitude errors.  One module for reproduce, sweep and bench.
+"""Scoring of extracted centroids against the truth, and the metrics, declared once.
 
-Per frame (:func:`score_frame`):
+Per frame (:func:`score_frame` -> :class:`FrameScore`):
 
 * eq (15), the star-pair angular-distance error of the N extracted stars
   (N >= 2; frames with fewer are counted, not dropped):
@@ -13,24 +12,34 @@ Per frame (:func:`score_frame`):
 * extraction rate = extracted / guide stars in the field (the paper's
   definition, where any reported centroid counts), and beside it the
   rate of *correct* extractions (centroid within ``correct_px`` of the
-  truth) and of false ones.
-* per-star centroid errors (px and arcsec: median, 68th and 95th percentiles, maximum), and the attitude from the extracted stars
-  (Wahba / SVD) with its cross-boresight and roll errors.
+  rendered truth) and of false ones.
+* per-star centroid errors against the rendered frame's truth, and the
+  attitude from the extracted stars (Wahba / SVD) with its cross-boresight
+  and roll errors.
 
-Over frames (:func:`summarise`): mean and 3 sigma of eq (15), mean / max /
-min of the rates, pooled per-star error percentiles, attitude rms.
+Over frames: :data:`METRICS` says, once, for every per-frame field of
+:class:`FrameScore`, its unit, meaning and the summary columns it reduces to;
+:func:`summarise`, :data:`SUMMARY_COLUMNS`, the per-frame records of the
+sweeps (:meth:`FrameScore.to_record` / :meth:`FrameScore.from_record`) and the
+report's table are all derived from it.  A new metric is one field of
+:class:`FrameScore`, its value in :func:`score_frame`, and one entry here.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from starsmear.core.units import RAD_TO_ARCSEC
 from starsmear.extract.attitude import attitude_error_arcsec, solve_wahba
+from starsmear.sim.camera import unproject
 
-__all__ = ["angular_distance_error", "FrameScore", "score_frame", "summarise", "SUMMARY_COLUMNS"]
+__all__ = ["angular_distance_error", "FrameScore", "score_frame", "Metric", "Column", "METRICS",
+           "SUMMARY_COLUMNS", "summarise"]
 
 
 def _pair_angles(u: np.ndarray) -> np.ndarray:
@@ -53,17 +62,24 @@ def angular_distance_error(b: np.ndarray, v: np.ndarray) -> float:
     return float(np.sqrt(2.0 / (n * (n - 1)) * np.sum(d * d)) / np.sqrt(n))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class FrameScore:
-    """Scores of one frame for one method (angles in arcsec, positions in px)."""
+    """Scores of one frame for one method (angles in arcsec, positions in px).
 
+    The fields' units and reductions over frames are in :data:`METRICS`.
+    """
+
+    method: str = ""
     n_guide: int
     n_extracted: int
     n_correct: int
     err_arcsec: float  # eq (15); NaN when n_extracted < 2
-    star_err_px: np.ndarray  # per extracted star, |centroid - truth|
+    err_clean_arcsec: float  # eq (15) through the exact camera model
+    star_err_px: np.ndarray  # per extracted star, |centroid - truth| (NaN: no truth)
     cross_boresight_arcsec: float
     roll_arcsec: float
+    time_s: float = float("nan")  # extraction wall time
+    window_px: int = 0
 
     @property
     def rate(self) -> float:
@@ -77,84 +93,185 @@ class FrameScore:
     def false_rate(self) -> float:
         return (self.n_extracted - self.n_correct) / self.n_guide if self.n_guide else float("nan")
 
+    def to_record(self) -> dict:
+        """A JSON-ready record of the fields (NaN -> None, floats rounded for stable files)."""
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, np.ndarray):
+                out[f.name] = [round(float(e), 6) if math.isfinite(e) else None for e in v]
+            elif isinstance(v, float):
+                out[f.name] = None if not math.isfinite(v) else round(v, 9)
+            else:
+                out[f.name] = v
+        return out
 
-def score_frame(*, ok: np.ndarray, x: np.ndarray, y: np.ndarray, x_true: np.ndarray,
-                y_true: np.ndarray, u_catalog: np.ndarray, C_true: np.ndarray, sensor,
-                correct_px: float = 2.0, camera_sensor=None) -> FrameScore:
+    @classmethod
+    def from_record(cls, record: dict) -> FrameScore:
+        """The inverse of :meth:`to_record` (extra keys such as the condition are ignored)."""
+        kw = {}
+        for f in dataclasses.fields(cls):
+            if f.name not in record:
+                continue
+            v = record[f.name]
+            if f.name == "star_err_px":
+                v = np.array([np.nan if e is None else e for e in v], dtype=float)
+            elif f.type == "float":
+                v = float("nan") if v is None else float(v)
+            kw[f.name] = v
+        return cls(**kw)
+
+
+def score_frame(detections: np.ndarray, *, truth: np.ndarray, u_catalog: np.ndarray,
+                C_true: np.ndarray, sensor, camera_sensor=None, correct_px: float = 2.0,
+                method: str = "", time_s: float = float("nan"),
+                window_px: int = 0) -> FrameScore:
     """Score the detections of one frame's guide-star windows.
 
     Parameters
     ----------
-    ok, x, y : (n,) arrays
-        Detections, one per guide star in the field (``ok`` False: none found
-        or window not opened).
-    x_true, y_true : (n,) arrays
-        True mid-exposure positions.
+    detections : (n,) structured array with ``ok``, ``x``, ``y``
+        One row per guide star (``ok`` False: none found).
+    truth : (n,) rows of sim.frame.TRUTH_DTYPE
+        The rendered truth of each window's star (``X``, ``Y``: mid-exposure
+        position; with a rolling shutter, at the star's own row time).
     u_catalog : (n, 3) array
         Catalog unit vectors (ICRS, at the epoch).
     C_true : (3, 3) array
         True mid-exposure attitude.
     sensor : Sensor
-        The camera model used to turn centroids into vectors.
+        The exact camera model.
     camera_sensor : Sensor, optional
-        A different camera model for the measured vectors (e.g. with a
+        The camera model used to turn centroids into vectors (e.g. with a
         calibration error); default ``sensor``.
     """
-    from starsmear.sim.camera import unproject
-
-    ok = np.asarray(ok, dtype=bool)
+    ok = np.asarray(detections["ok"], dtype=bool)
     n_guide = len(ok)
-    xs, ys = np.asarray(x, dtype=float)[ok], np.asarray(y, dtype=float)[ok]
-    err_px = np.hypot(xs - np.asarray(x_true)[ok], ys - np.asarray(y_true)[ok])
+    xs = np.asarray(detections["x"], dtype=float)[ok]
+    ys = np.asarray(detections["y"], dtype=float)[ok]
+    err_px = np.hypot(xs - np.asarray(truth["X"], dtype=float)[ok],
+                      ys - np.asarray(truth["Y"], dtype=float)[ok])
     n_ext = int(ok.sum())
-    v = unproject(camera_sensor or sensor, xs, ys)
     b = np.asarray(u_catalog)[ok]
+    camera = camera_sensor or sensor
+    v = unproject(camera, xs, ys)
     err = angular_distance_error(b, v) * RAD_TO_ARCSEC
+    clean = err if camera is sensor else angular_distance_error(
+        b, unproject(sensor, xs, ys)) * RAD_TO_ARCSEC
     cb = roll = float("nan")
     if n_ext >= 2:
         cb, roll = attitude_error_arcsec(solve_wahba(v, b), C_true)
-    return FrameScore(n_guide=n_guide, n_extracted=n_ext, n_correct=int(np.sum(err_px <= correct_px)),
-                      err_arcsec=err, star_err_px=err_px, cross_boresight_arcsec=cb,
-                      roll_arcsec=roll)
+    return FrameScore(method=method, n_guide=n_guide, n_extracted=n_ext,
+                      n_correct=int(np.sum(err_px <= correct_px)), err_arcsec=err,
+                      err_clean_arcsec=clean, star_err_px=err_px,
+                      cross_boresight_arcsec=float(cb), roll_arcsec=float(roll),
+                      time_s=float(time_s), window_px=int(window_px))
 
 
-SUMMARY_COLUMNS = ("err_mean_arcsec", "err_3sigma_arcsec", "rate_mean", "rate_max", "rate_min",
-                   "correct_rate_mean", "false_rate_mean", "frames", "frames_below_2_stars",
-                   "guide_stars_mean", "star_err_median_px", "star_err_p68_px", "star_err_p95_px",
-                   "star_err_max_px", "star_err_median_arcsec", "star_err_p68_arcsec",
-                   "star_err_p95_arcsec", "cross_boresight_rms_arcsec", "roll_rms_arcsec")
+# ---------------------------------------------------------------- reductions over frames
+
+def _finite(a: np.ndarray) -> np.ndarray:
+    return a[np.isfinite(a)]
+
+
+def _stat(fn: Callable) -> Callable[[np.ndarray], float]:
+    return lambda a: float(fn(a)) if a.size else float("nan")
+
+
+_mean = _stat(np.mean)
+
+
+def _rms(a):
+    return float(np.sqrt(np.mean(a * a))) if a.size else float("nan")
+
+
+def _pct(q):
+    return _stat(lambda a: np.percentile(a, q))
+
+
+@dataclass(frozen=True)
+class Column:
+    """One summary column: its name (with the unit), the reduction of the
+    per-frame values, and whether non-finite values are left out first."""
+
+    name: str
+    reduce: Callable[[np.ndarray], float]
+    finite_only: bool = True
+
+
+@dataclass(frozen=True)
+class Metric:
+    """A per-frame quantity of :class:`FrameScore` (a field or property).
+
+    ``pooled``: per-star arrays are concatenated over frames before reducing.
+    ``label``: column heading in the report (with the unit).
+    """
+
+    attr: str
+    unit: str
+    doc: str
+    columns: tuple[Column, ...]
+    pooled: bool = False
+    label: str = ""
+
+
+def _below_2(a):
+    return float(np.sum(a < 2))
+
+
+#: Every metric once: what it is, its unit, and its summary columns.  The order
+#: of the columns is the order of the result files.
+METRICS: tuple[Metric, ...] = (
+    Metric("err_arcsec", "arcsec", "eq (15), the star-pair angular-distance error",
+           (Column("err_mean_arcsec", _mean), Column("err_3sigma_arcsec",
+                                                    _stat(lambda a: 3.0 * np.std(a)))),
+           label="Δθ mean (″)"),
+    Metric("rate", "", "extraction rate: extracted / guide stars (the paper's gamma)",
+           (Column("rate_mean", _mean, False), Column("rate_max", _stat(np.max), False),
+            Column("rate_min", _stat(np.min), False)), label="γ mean"),
+    Metric("time_s", "s", "wall time of the extraction alone",
+           (Column("time_100_frames_s", _stat(lambda a: 100.0 * np.sum(a) / len(a)),
+                   finite_only=False),), label="t/100 frames (s)"),
+    Metric("correct_rate", "", "centroid within correct_px of the truth / guide stars",
+           (Column("correct_rate_mean", _mean, False),), label="correct γ"),
+    Metric("false_rate", "", "reported but farther than correct_px / guide stars",
+           (Column("false_rate_mean", _mean, False),), label="false γ"),
+    Metric("n_extracted", "", "stars extracted",
+           (Column("frames", lambda a: len(a), finite_only=False),
+            Column("frames_below_2_stars", _below_2, finite_only=False))),
+    Metric("n_guide", "", "guide stars with an opened window",
+           (Column("guide_stars_mean", _mean, False),), label="guide stars"),
+    Metric("star_err_px", "px", "per-star centroid error against the rendered truth",
+           (Column("star_err_median_px", _stat(np.median)), Column("star_err_p68_px", _pct(68.27)),
+            Column("star_err_p95_px", _pct(95)), Column("star_err_max_px", _stat(np.max)),
+            Column("star_err_median_arcsec", _stat(np.median)),
+            Column("star_err_p68_arcsec", _pct(68.27)), Column("star_err_p95_arcsec", _pct(95))),
+           pooled=True, label="star error median (″)"),
+    Metric("cross_boresight_arcsec", "arcsec", "attitude error across the boresight (Wahba)",
+           (Column("cross_boresight_rms_arcsec", _rms),), label="attitude cross-boresight rms (″)"),
+    Metric("roll_arcsec", "arcsec", "attitude error about the boresight (Wahba)",
+           (Column("roll_rms_arcsec", _rms),), label="roll rms (″)"),
+    Metric("err_clean_arcsec", "arcsec", "eq (15) through the exact camera model",
+           (Column("err_clean_mean_arcsec", _mean),), label="Δθ perfect calibration (″)"),
+)
+
+#: The summary columns, in file order.
+SUMMARY_COLUMNS: tuple[str, ...] = tuple(c.name for m in METRICS for c in m.columns)
 
 
 def summarise(scores: list[FrameScore], *, pixel_arcsec: float) -> dict[str, float]:
-    """Aggregate frame scores (the columns of :data:`SUMMARY_COLUMNS`)."""
-    err = np.array([s.err_arcsec for s in scores], dtype=float)
-    good = np.isfinite(err)
-    rates = np.array([s.rate for s in scores], dtype=float)
-    star = np.concatenate([s.star_err_px for s in scores]) if scores else np.zeros(0)
-    cb = np.array([s.cross_boresight_arcsec for s in scores], dtype=float)
-    ro = np.array([s.roll_arcsec for s in scores], dtype=float)
-
-    def stat(fn, a):
-        return float(fn(a)) if a.size else float("nan")
-
-    return {
-        "err_mean_arcsec": stat(np.mean, err[good]),
-        "err_3sigma_arcsec": 3.0 * stat(np.std, err[good]),
-        "rate_mean": stat(np.mean, rates),
-        "rate_max": stat(np.max, rates),
-        "rate_min": stat(np.min, rates),
-        "correct_rate_mean": stat(np.mean, np.array([s.correct_rate for s in scores])),
-        "false_rate_mean": stat(np.mean, np.array([s.false_rate for s in scores])),
-        "frames": len(scores),
-        "frames_below_2_stars": int(np.sum(~good)),
-        "guide_stars_mean": stat(np.mean, np.array([s.n_guide for s in scores], dtype=float)),
-        "star_err_median_px": stat(np.median, star),
-        "star_err_p68_px": stat(lambda a: np.percentile(a, 68.27), star),
-        "star_err_p95_px": stat(lambda a: np.percentile(a, 95), star),
-        "star_err_max_px": stat(np.max, star),
-        "star_err_median_arcsec": stat(np.median, star) * pixel_arcsec,
-        "star_err_p68_arcsec": stat(lambda a: np.percentile(a, 68.27), star) * pixel_arcsec,
-        "star_err_p95_arcsec": stat(lambda a: np.percentile(a, 95), star) * pixel_arcsec,
-        "cross_boresight_rms_arcsec": stat(lambda a: np.sqrt(np.mean(a * a)), cb[np.isfinite(cb)]),
-        "roll_rms_arcsec": stat(lambda a: np.sqrt(np.mean(a * a)), ro[np.isfinite(ro)]),
-    }
+    """Reduce frame scores to the :data:`SUMMARY_COLUMNS` (pixel columns named
+    ``*_arcsec`` are converted with ``pixel_arcsec``)."""
+    out: dict[str, float] = {}
+    for m in METRICS:
+        if m.pooled:
+            parts = [np.asarray(getattr(s, m.attr), dtype=float) for s in scores]
+            values = np.concatenate(parts) if parts else np.zeros(0)
+        else:
+            values = np.array([getattr(s, m.attr) for s in scores], dtype=float)
+        for c in m.columns:
+            v = c.reduce(_finite(values) if c.finite_only else values)
+            if m.unit == "px" and c.name.endswith("_arcsec"):
+                v *= pixel_arcsec
+            out[c.name] = int(v) if c.name.startswith("frames") else v
+    return out

@@ -4,8 +4,16 @@ that tests never touch the user's cache and always exercise the parse + cache pa
 from __future__ import annotations
 
 import os
+import sys
+from pathlib import Path
 
 import pytest
+
+# Test the installed package, never the checkout's folders by their bare names:
+# `python -m pytest` puts the working directory on sys.path, where `sim`,
+# `experiments`, ... would import as top-level modules and hide a broken install.
+_ROOT = Path(__file__).resolve().parents[1]
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _ROOT]
 
 
 @pytest.fixture(scope="session", autouse=True)

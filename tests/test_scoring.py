@@ -76,6 +76,18 @@ def test_wahba_recovers_attitude_and_reports_errors():
     assert cb == pytest.approx(3.0, rel=1e-6) and roll == pytest.approx(5.0, rel=1e-6)
 
 
+def _det(ok, x, y):
+    d = np.zeros(len(ok), dtype=[("ok", bool), ("x", float), ("y", float)])
+    d["ok"], d["x"], d["y"] = ok, x, y
+    return d
+
+
+def _truth(x, y):
+    t = np.zeros(len(x), dtype=[("X", float), ("Y", float)])
+    t["X"], t["Y"] = x, y
+    return t
+
+
 def test_score_frame_rates_and_correctness():
     sensor = Sensor()
     C = attitude_from_radec_roll(np.radians(83.8), np.radians(-5.4), 0.0)
@@ -86,12 +98,12 @@ def test_score_frame_rates_and_correctness():
     ok[[3, 7]] = False  # two windows lost
     x, y = xt.copy(), yt.copy()
     x[0] += 5.0  # one wrong centroid: counted extracted (paper) but not correct
-    s = score_frame(ok=ok, x=x, y=y, x_true=xt, y_true=yt, u_catalog=u, C_true=C, sensor=sensor)
+    s = score_frame(_det(ok, x, y), truth=_truth(xt, yt), u_catalog=u, C_true=C, sensor=sensor)
     assert (s.n_guide, s.n_extracted, s.n_correct) == (10, 8, 7)
     assert s.rate == pytest.approx(0.8) and s.correct_rate == pytest.approx(0.7)
     assert s.false_rate == pytest.approx(0.1)
     assert s.err_arcsec > 0 and s.star_err_px.max() == pytest.approx(5.0)
-    exact = score_frame(ok=ok, x=xt, y=yt, x_true=xt, y_true=yt, u_catalog=u, C_true=C,
+    exact = score_frame(_det(ok, xt, yt), truth=_truth(xt, yt), u_catalog=u, C_true=C,
                         sensor=sensor)
     assert exact.err_arcsec < 1e-6 and exact.cross_boresight_arcsec < 1e-6
 
@@ -101,7 +113,7 @@ def test_summary_counts_frames_with_too_few_stars():
     C = attitude_from_radec_roll(0.0, 0.0, 0.0)
     u = _equator(0.0, 1.0, 2.0)
     xt, yt = project(sensor, u @ C.T)
-    frames = [score_frame(ok=np.array(m, bool), x=xt + 0.1, y=yt, x_true=xt, y_true=yt,
+    frames = [score_frame(_det(np.array(m, bool), xt + 0.1, yt), truth=_truth(xt, yt),
                           u_catalog=u, C_true=C, sensor=sensor)
               for m in ([1, 1, 1], [1, 0, 0], [1, 1, 0])]
     s = summarise(frames, pixel_arcsec=sensor.pixel_angle_rad * RAD_TO_ARCSEC)
