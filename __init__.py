@@ -63,6 +63,24 @@ _API = {
     "FrameContext": "starsmear.extract.context",
     "TrackingConfig": "starsmear.extract.tracking",
     "solve_wahba": "starsmear.extract.attitude",
+    # the pipeline and scoring
+    "FrameData": "starsmear.pipeline.frame",
+    "Pipeline": "starsmear.pipeline.stages",
+    "STAGES": "starsmear.pipeline.stages",
+    "register_stage": "starsmear.pipeline.stages",
+    "GuideSelection": "starsmear.pipeline.stages",
+    "GuideFromTruth": "starsmear.pipeline.stages",
+    "Track": "starsmear.pipeline.stages",
+    "RenderFrame": "starsmear.pipeline.stages",
+    "RenderWindows": "starsmear.pipeline.stages",
+    "CutWindows": "starsmear.pipeline.stages",
+    "Extract": "starsmear.pipeline.stages",
+    "Score": "starsmear.pipeline.stages",
+    "FrameScore": "starsmear.pipeline.scoring",
+    "METRICS": "starsmear.pipeline.scoring",
+    "score_frame": "starsmear.pipeline.scoring",
+    "summarise": "starsmear.pipeline.scoring",
+    "angular_distance_error": "starsmear.pipeline.scoring",
 }
 
 __all__ = ["__version__", *_API]

@@ -8,6 +8,7 @@ import sys
 import numpy as np
 
 from starsmear.cli.common import add_pointing_arguments, finite_float, load_sensor
+from starsmear.core.conventions import DEFAULT_GUIDE_MAG_RANGE
 
 NAME = "catalog"
 HELP = "list the guide stars on the detector for a pointing (CSV: hip, ra_deg, dec_deg, vmag, x, y)"
@@ -15,10 +16,11 @@ HELP = "list the guide stars on the detector for a pointing (CSV: hip, ra_deg, d
 
 def add_arguments(p) -> None:
     add_pointing_arguments(p)
-    p.add_argument("--mag-limit", type=float, default=6.38, metavar="V",
-                   help="faintest guide-star V magnitude (default 6.38, the paper's)")
-    p.add_argument("--mag-bright", type=float, default=-0.62, metavar="V",
-                   help="brightest guide-star V magnitude (default -0.62, the paper's)")
+    bright, faint = DEFAULT_GUIDE_MAG_RANGE
+    p.add_argument("--mag-limit", type=float, default=faint, metavar="V",
+                   help=f"faintest guide-star V magnitude (default {faint:g}, the paper's)")
+    p.add_argument("--mag-bright", type=float, default=bright, metavar="V",
+                   help=f"brightest guide-star V magnitude (default {bright:g}, the paper's)")
     p.add_argument("--catalog", default=None, metavar="FILE",
                    help="a user catalog (CSV or ECSV with ra, dec, vmag; see README) "
                         "instead of Hipparcos-2")

@@ -1,7 +1,7 @@
 """The ``starsmear`` command line: one sub-command per module of ``starsmear.cli``.
 
 Each command module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and
-``run(args) -> int``.  A :class:`sim.errors.StarsmearError` (or a bad
+``run(args) -> int``.  A :class:`core.errors.StarsmearError` (or a bad
 option) anywhere prints one line ``starsmear: error: ...`` and exits 2.
 """
 

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from starsmear.core.conventions import DEFAULT_GUIDE_MAG_RANGE
 from starsmear.core.errors import StarsmearError
 
 __all__ = ["Grid", "Condition", "load_grid", "condition_seed"]
@@ -77,7 +78,7 @@ class Grid:
     windows: str = "predicted"
     window_px: int = 0
     max_tracked: int = 0
-    guide_mag_max: float = 6.38
+    guide_mag_max: float = DEFAULT_GUIDE_MAG_RANGE[1]
     sensor: dict = field(default_factory=dict)
     tracking: dict = field(default_factory=dict)
     model_scale_error_ppm: float = 0.0

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from starsmear.pipeline.scoring import METRICS
+
 __all__ = ["write_table_md", "write_report"]
 
 _TITLES = {
@@ -126,20 +128,14 @@ def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed) ->
               f"{s50['rate_mean']:.3f}; traditional {t50['err_mean_arcsec']:.2f}″ and "
               f"{t50['rate_mean']:.3f} (paper 10.14″ / 0.97 and 18.09″ / 0.71).", ""]
     # ---- extra methods
+    cells = [c for m in METRICS for c in m.report]
     L += ["## All methods, including ours (not in tables.csv)", "",
-          "| rate (°/s) | exp (ms) | method | Δθ mean (″) | Δθ perfect calibration (″) | Δθ 3σ (″) | "
-          "γ mean | γ min | correct γ | false γ | star error median / p68 / p95 (″) | "
-          "attitude cross-boresight rms (″) | roll rms (″) | t/100 frames (s) |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          "| rate (°/s) | exp (ms) | method | " + " | ".join(c.heading for c in cells) + " |",
+          "|---|---|---|" + "---|" * len(cells)]
     for r in group_rows:
         L.append(f"| {r['angular_rate_deg_s']:g} | {r['exposure_ms']:g} | {r['method']} | "
-                 f"{_f(r['err_mean_arcsec'])} | {_f(r.get('err_clean_mean_arcsec'))} | "
-                 f"{_f(r['err_3sigma_arcsec'])} | {_f(r['rate_mean'], 3)} | "
-                 f"{_f(r['rate_min'], 3)} | {_f(r['correct_rate_mean'], 3)} | "
-                 f"{_f(r['false_rate_mean'], 3)} | {_f(r['star_err_median_arcsec'], 1)} / "
-                 f"{_f(r['star_err_p68_arcsec'], 1)} / {_f(r['star_err_p95_arcsec'], 1)} | "
-                 f"{_f(r['cross_boresight_rms_arcsec'])} | {_f(r['roll_rms_arcsec'])} | "
-                 f"{_f(r['time_100_frames_s'], 3)} |")
+                 + " | ".join(" / ".join(_f(r.get(k), c.digits) for k in c.columns)
+                              for c in cells) + " |")
     L += ["", "Δθ perfect calibration: the same detections scored through the exact camera model "
           "(no plate-scale residual): what a flawless sensor would give. correct γ: centroid within "
           "2 px of the truth; false γ: reported but farther (the paper's γ counts both).", ""]

@@ -28,10 +28,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from starsmear.core.errors import StarsmearError
 from starsmear.extract.context import FrameContext
 from starsmear.extract.tracking import TrackingWindows
 from starsmear.sim.frame import Frame
-from starsmear.sim.scene import Scene
+from starsmear.sim.scene import Scene, scene_sensor
 from starsmear.sim.sensor import Sensor
 
 __all__ = ["FrameData", "GuideStars", "Windows", "Extraction"]
@@ -104,11 +105,12 @@ class FrameData:
 
     Parameters
     ----------
-    sensor : Sensor
-        The sensor that recorded (or records) the frame.
-    rng : numpy.random.Generator
+    sensor : Sensor, optional
+        The sensor that recorded (or records) the frame; default: the scene's
+        or the frame's own (a different one is refused).
+    rng : numpy.random.Generator, int or None
         The frame's randomness: every stage that draws takes from it, in
-        pipeline order.
+        pipeline order (normalised once with ``numpy.random.default_rng``).
     index : int
         Frame number in its sequence.
     frame_interval_s : float
@@ -119,8 +121,8 @@ class FrameData:
         A full rendered (or read) frame.
     """
 
-    sensor: Sensor
-    rng: np.random.Generator
+    sensor: Sensor | None = None
+    rng: np.random.Generator | int | None = None
     index: int = 0
     frame_interval_s: float = 0.1
     scene: Scene | None = None
@@ -130,6 +132,18 @@ class FrameData:
     windows: Windows | None = None
     extractions: tuple[Extraction, ...] = ()
     scores: tuple = ()
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.rng, np.random.Generator):
+            object.__setattr__(self, "rng", np.random.default_rng(self.rng))
+        sensor = self.sensor
+        if self.scene is not None:
+            sensor = scene_sensor(self.scene, sensor) if (sensor or self.scene.sensor) else None
+        if sensor is None and self.frame is not None:
+            sensor = self.frame.sensor
+        if sensor is None:
+            raise StarsmearError("a frame needs a sensor (give one, or a scene built with one)")
+        object.__setattr__(self, "sensor", sensor)
 
     @property
     def exposure_s(self) -> float:

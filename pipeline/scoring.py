@@ -38,7 +38,7 @@ from starsmear.core.units import RAD_TO_ARCSEC
 from starsmear.extract.attitude import attitude_error_arcsec, solve_wahba
 from starsmear.sim.camera import unproject
 
-__all__ = ["angular_distance_error", "FrameScore", "score_frame", "Metric", "Column", "METRICS",
+__all__ = ["angular_distance_error", "FrameScore", "score_frame", "Metric", "Column", "Cell", "METRICS",
            "SUMMARY_COLUMNS", "summarise"]
 
 
@@ -200,11 +200,21 @@ class Column:
 
 
 @dataclass(frozen=True)
+class Cell:
+    """A column of the report's table: heading (with the unit), the summary
+    columns shown in it (joined by " / "), decimals."""
+
+    heading: str
+    columns: tuple[str, ...]
+    digits: int = 2
+
+
+@dataclass(frozen=True)
 class Metric:
     """A per-frame quantity of :class:`FrameScore` (a field or property).
 
     ``pooled``: per-star arrays are concatenated over frames before reducing.
-    ``label``: column heading in the report (with the unit).
+    ``report``: its cells in the report's table of every method.
     """
 
     attr: str
@@ -212,7 +222,7 @@ class Metric:
     doc: str
     columns: tuple[Column, ...]
     pooled: bool = False
-    label: str = ""
+    report: tuple[Cell, ...] = ()
 
 
 def _below_2(a):
@@ -225,34 +235,38 @@ METRICS: tuple[Metric, ...] = (
     Metric("err_arcsec", "arcsec", "eq (15), the star-pair angular-distance error",
            (Column("err_mean_arcsec", _mean), Column("err_3sigma_arcsec",
                                                     _stat(lambda a: 3.0 * np.std(a)))),
-           label="Δθ mean (″)"),
+           report=(Cell("Δθ mean (″)", ("err_mean_arcsec",)),
+                   Cell("Δθ 3σ (″)", ("err_3sigma_arcsec",)))),
     Metric("rate", "", "extraction rate: extracted / guide stars (the paper's gamma)",
            (Column("rate_mean", _mean, False), Column("rate_max", _stat(np.max), False),
-            Column("rate_min", _stat(np.min), False)), label="γ mean"),
+            Column("rate_min", _stat(np.min), False)), report=(Cell("γ mean", ("rate_mean",), 3), Cell("γ min", ("rate_min",), 3))),
     Metric("time_s", "s", "wall time of the extraction alone",
            (Column("time_100_frames_s", _stat(lambda a: 100.0 * np.sum(a) / len(a)),
-                   finite_only=False),), label="t/100 frames (s)"),
+                   finite_only=False),), report=(Cell("t/100 frames (s)", ("time_100_frames_s",), 3),)),
     Metric("correct_rate", "", "centroid within correct_px of the truth / guide stars",
-           (Column("correct_rate_mean", _mean, False),), label="correct γ"),
+           (Column("correct_rate_mean", _mean, False),), report=(Cell("correct γ", ("correct_rate_mean",), 3),)),
     Metric("false_rate", "", "reported but farther than correct_px / guide stars",
-           (Column("false_rate_mean", _mean, False),), label="false γ"),
+           (Column("false_rate_mean", _mean, False),), report=(Cell("false γ", ("false_rate_mean",), 3),)),
     Metric("n_extracted", "", "stars extracted",
            (Column("frames", lambda a: len(a), finite_only=False),
             Column("frames_below_2_stars", _below_2, finite_only=False))),
     Metric("n_guide", "", "guide stars with an opened window",
-           (Column("guide_stars_mean", _mean, False),), label="guide stars"),
+           (Column("guide_stars_mean", _mean, False),), report=(Cell("guide stars", ("guide_stars_mean",), 1),)),
     Metric("star_err_px", "px", "per-star centroid error against the rendered truth",
            (Column("star_err_median_px", _stat(np.median)), Column("star_err_p68_px", _pct(68.27)),
             Column("star_err_p95_px", _pct(95)), Column("star_err_max_px", _stat(np.max)),
             Column("star_err_median_arcsec", _stat(np.median)),
             Column("star_err_p68_arcsec", _pct(68.27)), Column("star_err_p95_arcsec", _pct(95))),
-           pooled=True, label="star error median (″)"),
+           pooled=True, report=(Cell("star error median / p68 / p95 (″)", (
+               "star_err_median_arcsec", "star_err_p68_arcsec", "star_err_p95_arcsec"), 1),)),
     Metric("cross_boresight_arcsec", "arcsec", "attitude error across the boresight (Wahba)",
-           (Column("cross_boresight_rms_arcsec", _rms),), label="attitude cross-boresight rms (″)"),
+           (Column("cross_boresight_rms_arcsec", _rms),),
+           report=(Cell("attitude cross-boresight rms (″)", ("cross_boresight_rms_arcsec",)),)),
     Metric("roll_arcsec", "arcsec", "attitude error about the boresight (Wahba)",
-           (Column("roll_rms_arcsec", _rms),), label="roll rms (″)"),
+           (Column("roll_rms_arcsec", _rms),), report=(Cell("roll rms (″)", ("roll_rms_arcsec",)),)),
     Metric("err_clean_arcsec", "arcsec", "eq (15) through the exact camera model",
-           (Column("err_clean_mean_arcsec", _mean),), label="Δθ perfect calibration (″)"),
+           (Column("err_clean_mean_arcsec", _mean),),
+           report=(Cell("Δθ perfect calibration (″)", ("err_clean_mean_arcsec",)),)),
 )
 
 #: The summary columns, in file order.

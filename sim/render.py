@@ -28,7 +28,7 @@ from starsmear.sim.attitude import propagate
 from starsmear.sim.frame import Frame, empty_truth
 from starsmear.sim.noise import DetectorEffects, cosmic_charge, expected_charge, shot_and_read
 from starsmear.sim.photometry import electron_rate
-from starsmear.sim.scene import Scene
+from starsmear.sim.scene import Scene, scene_sensor
 from starsmear.sim.sensor import Sensor
 from starsmear.sim.smear import accumulate, draw_paths, positions, sample_paths
 
@@ -174,7 +174,7 @@ def _attitudes(scene: Scene):
     return Cs[0], scene.attitude, Cs[2]
 
 
-def render(scene: Scene, sensor: Sensor, *, rng=None, ideal: bool = False,
+def render(scene: Scene, sensor: Sensor | None = None, *, rng=None, ideal: bool = False,
            integrated: bool = True, effects: DetectorEffects | None = None,
            max_skew: float = 0.02) -> Frame:
     """Render one frame.
@@ -182,7 +182,8 @@ def render(scene: Scene, sensor: Sensor, *, rng=None, ideal: bool = False,
     Parameters
     ----------
     scene : Scene
-    sensor : Sensor
+    sensor : Sensor, optional
+        Default: the scene's own (:func:`sim.scene.scene_sensor`; a different one is refused).
     rng : numpy.random.Generator, int or None
         Randomness of the noise (fixed patterns come from ``sensor.fpn_seed``).
     ideal : bool
@@ -200,6 +201,7 @@ def render(scene: Scene, sensor: Sensor, *, rng=None, ideal: bool = False,
     -------
     Frame
     """
+    sensor = scene_sensor(scene, sensor)
     gen, seed = normalize_rng(rng)
     effects = effects or DetectorEffects()
     sig = star_signal(scene, sensor, integrated=integrated)

@@ -21,7 +21,7 @@ from starsmear.sim.camera import unproject
 from starsmear.sim.field import FieldStars
 from starsmear.sim.sensor import Sensor
 
-__all__ = ["Scene", "scene_sequence", "shift_motion", "epoch_plus"]
+__all__ = ["Scene", "scene_sequence", "scene_sensor", "shift_motion", "epoch_plus"]
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +59,7 @@ class Scene:
     ----------
     attitude : (3, 3) array
         Mid-exposure attitude (ICRS -> sensor).
-    stars : catalog.field.FieldStars
+    stars : sim.field.FieldStars
         Candidate stars (unit vectors at the epoch).
     exposure_s : float
         Exposure time T (> 0).
@@ -71,6 +71,9 @@ class Scene:
         V range of guide stars (truth column GUIDE).
     flux_e_per_s : (n,) array, optional
         Electron rates overriding the photometry of eq (2) (e.g. for tests).
+    sensor : Sensor, optional
+        The sensor the stars were selected for (set by the constructors below);
+        the renderers use it, and refuse a different one (:func:`scene_sensor`).
     """
 
     attitude: np.ndarray
@@ -80,6 +83,7 @@ class Scene:
     epoch: str = DEFAULT_EPOCH
     guide_mag_range: tuple[float, float] = DEFAULT_GUIDE_MAG_RANGE
     flux_e_per_s: np.ndarray | None = None
+    sensor: Sensor | None = None
 
     def __post_init__(self):
         C = np.asarray(self.attitude, dtype=float)
@@ -114,7 +118,7 @@ class Scene:
         stars = stars_in_field(catalog, C, sensor, epoch=epoch, motion=motion,
                                exposure_s=_span_s(sensor, exposure_s), max_vmag=max_vmag)
         return cls(attitude=C, stars=stars, exposure_s=exposure_s, motion=motion, epoch=epoch,
-                   guide_mag_range=guide_mag_range)
+                   guide_mag_range=guide_mag_range, sensor=sensor)
 
     @classmethod
     def from_pixels(cls, x_px, y_px, *, sensor: Sensor, exposure_s: float,
@@ -138,7 +142,39 @@ class Scene:
         flux = None if flux_e_per_s is None else np.broadcast_to(
             np.asarray(flux_e_per_s, float), (n,)).copy()
         return cls(attitude=C, stars=stars, exposure_s=exposure_s,
-                   motion=motion or AngularMotion(), epoch=epoch, flux_e_per_s=flux)
+                   motion=motion or AngularMotion(), epoch=epoch, flux_e_per_s=flux, sensor=sensor)
+
+
+#: The sensor fields that decide which stars a scene holds (its field of view and span):
+#: a scene may be rendered with another detector (noise, gain, QE), not another field.
+FIELD_OF_VIEW_FIELDS = ("width_px", "height_px", "pixel_pitch_um", "focal_length_mm",
+                        "principal_x_px", "principal_y_px", "k1", "k2", "k3", "p1", "p2",
+                        "psf_rms_radius_um", "row_readout_us")
+
+
+def scene_sensor(scene: Scene, sensor: Sensor | None) -> Sensor:
+    """The sensor to render ``scene`` with: ``sensor``, else the scene's own.
+
+    A sensor that differs from the scene's in its detector (noise, gain, QE,
+    ...) is fine; one with another field of view (:data:`FIELD_OF_VIEW_FIELDS`)
+    is refused, as the scene's stars were selected for the other one.
+
+    Raises
+    ------
+    StarsmearError
+        Neither is given, or the fields of view differ.
+    """
+    if sensor is None:
+        if scene.sensor is None:
+            raise StarsmearError("no sensor: pass one, or build the scene with a sensor")
+        return scene.sensor
+    if scene.sensor is not None and sensor is not scene.sensor:
+        diff = [f for f in FIELD_OF_VIEW_FIELDS
+                if getattr(sensor, f) != getattr(scene.sensor, f)]
+        if diff:
+            raise StarsmearError("the scene was built for another sensor's field of view "
+                                 f"({', '.join(diff)} differ)")
+    return sensor
 
 
 def _span_s(sensor: Sensor, exposure_s: float) -> float:
@@ -175,5 +211,6 @@ def scene_sequence(ra_rad: float, dec_rad: float, roll_rad: float = 0.0, *, sens
         ep = epoch_plus(epoch, float(t[k]))
         stars = stars_in_field(catalog, Cs[k], sensor, epoch=ep, motion=m,
                                exposure_s=_span_s(sensor, exposure_s), max_vmag=max_vmag)
-        out.append(Scene(attitude=Cs[k], stars=stars, exposure_s=exposure_s, motion=m, epoch=ep))
+        out.append(Scene(attitude=Cs[k], stars=stars, exposure_s=exposure_s, motion=m, epoch=ep,
+                         sensor=sensor))
     return out

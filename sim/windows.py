@@ -61,7 +61,7 @@ from starsmear.sim.camera import camera_constants
 from starsmear.sim.frame import empty_truth
 from starsmear.sim.noise import DetectorEffects, cosmic_charge, expected_charge, shot_and_read
 from starsmear.sim.render import _truth, normalize_rng, on_detector_peak, star_rates
-from starsmear.sim.scene import Scene
+from starsmear.sim.scene import Scene, scene_sensor
 from starsmear.sim.sensor import Sensor
 from starsmear.sim.smear import (
     _DIRECT_MAX_SUBSTEPS,
@@ -130,6 +130,7 @@ def render_windows(scene: Scene, sensor: Sensor, centres_xy, size_px: int, *, rn
     if int(size_px) != size_px or size_px < 1:
         raise StarsmearError(f"window size must be a positive whole number, got {size_px!r}")
     N = int(size_px)
+    sensor = scene_sensor(scene, sensor)
     gen, _ = normalize_rng(rng)
     effects = effects or DetectorEffects()
     org, index = window_origins(centres_xy, N, sensor)

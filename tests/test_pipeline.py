@@ -156,3 +156,21 @@ def test_summary_by_hand_and_records_round_trip():
     assert s["cross_boresight_rms_arcsec"] == pytest.approx(3.0)
     back = [FrameScore.from_record(sc.to_record()) for sc in scores]
     assert summarise(back, pixel_arcsec=70.0) == pytest.approx(s, nan_ok=True)
+
+
+def test_scene_carries_its_sensor_and_a_different_one_is_refused():
+    from starsmear.sim.render import render
+    from starsmear.sim.scene import Scene
+    from starsmear.sim.sensor import Sensor
+
+    sensor = Sensor()
+    scene = Scene.from_pixels([500.0], [500.0], sensor=sensor, exposure_s=0.05, vmag=4.0)
+    assert render(scene, rng=0).sensor is sensor
+    noisier = dataclasses.replace(sensor, read_noise_e=sensor.read_noise_e + 1)
+    assert render(scene, noisier, rng=0).sensor is noisier  # another detector: fine
+    other = dataclasses.replace(sensor, focal_length_mm=40.0)  # another field of view
+    with pytest.raises(StarsmearError, match="focal_length_mm differ"):
+        render(scene, other, rng=0)
+    with pytest.raises(StarsmearError, match="field of view"):
+        FrameData(scene=scene, sensor=other)
+    assert FrameData(scene=scene).sensor is sensor

@@ -31,3 +31,14 @@ def test_worked_example_runs(tmp_path, run_cli, monkeypatch):
         assert code == 0, (argv, err)
     assert (tmp_path / "orion.fits").exists() and (tmp_path / "orion.png").exists()
     assert (tmp_path / "simple.csv").read_text().startswith("hip,x,y,ok")
+
+
+def test_python_api_example_runs_as_written(capsys):
+    text = README.read_text()
+    section = text[text.index("## Python API"):]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    assert len(code.strip().splitlines()) <= 10  # the budget for the example
+    exec(compile(code, "README.md", "exec"), {})
+    n, err = capsys.readouterr().out.split()
+    # 20 tracked stars at 3 deg/s, 50 ms: mlfit finds them all, eq (15) at the arcsec level
+    assert int(n) == 20 and 0.1 < float(err) < 5.0
