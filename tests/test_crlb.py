@@ -80,7 +80,8 @@ def _windows(sensor, n, N, blur, flux_e, bkg_e, rng):
     return out, c
 
 
-@pytest.mark.parametrize("blur", [(6.5, 3.75), (0.0, 0.0)], ids=["streak-7.5px", "static"])
+@pytest.mark.parametrize("blur", [pytest.param((6.5, 3.75), marks=pytest.mark.slow), (0.0, 0.0)],
+                         ids=["streak-7.5px", "static"])
 def test_bound_matches_ml_monte_carlo(blur):
     # 3 deg/s, 50 ms: a 7.5 px streak at 30 deg, and a static spot; F = 2e5 e-
     # (V ~ 2.3) gives a peak SNR ~ 50 where the ML fit is efficient.  800 trials

@@ -52,7 +52,9 @@ def _run(method, rate, angle, *, ideal, seed, n=60, flux_e=3e4, sensor=None):
 
 
 @pytest.mark.parametrize("method", list(METHODS))
-@pytest.mark.parametrize("rate", RATES)
+# 10 deg/s: 56 px windows, the longest streaks -- most of this file's time: the slow tier
+@pytest.mark.parametrize("rate", [r if r < 10 else pytest.param(r, marks=pytest.mark.slow)
+                                  for r in RATES])
 @pytest.mark.parametrize("ideal", [True, False], ids=["ideal", "noisy"])
 def test_accuracy_grid(method, rate, ideal):
     for k, angle in enumerate(ANGLES):

@@ -31,14 +31,29 @@ def _modules() -> dict[str, Path]:
     return mods
 
 
+def _package_of(path: Path) -> list[str]:
+    """The package a file's relative imports start from, e.g. ['starsmear', 'sim']."""
+    try:
+        rel = path.resolve().relative_to(ROOT)
+    except ValueError:  # a sample file outside the package: as if in starsmear.sim
+        return ["starsmear", "sim"]
+    return ["starsmear", *rel.parts[:-1]]
+
+
 def _imports(path: Path) -> set[str]:
+    """Absolute names of everything a file imports (relative imports resolved)."""
     out = set()
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.Import):
             out.update(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            out.add(node.module)
-            out.update(f"{node.module}.{a.name}" for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = _package_of(path)[:len(_package_of(path)) - node.level + 1]
+                module = ".".join(base + ([node.module] if node.module else []))
+            else:
+                module = node.module or ""
+            out.add(module)
+            out.update(f"{module}.{a.name}" for a in node.names)
     return {m for m in out if m == "starsmear" or m.startswith("starsmear.")}
 
 
@@ -104,11 +119,13 @@ def test_no_import_cycle():
 
 
 def test_the_layer_test_sees_a_back_edge(tmp_path):
-    # the checker itself can fail: an upward import in a sample file is reported
+    # the checker itself can fail: an upward import in a sample file is reported, absolute
+    # or relative (a sample outside the package counts as a module of starsmear.sim)
     f = tmp_path / "m.py"
-    f.write_text("def f():\n    from starsmear.cli.main import main\n")
-    assert "starsmear.cli.main" in _imports(f)
+    f.write_text("def f():\n    from starsmear.cli.main import main\n    from ..pipeline import stages\n")
+    assert {"starsmear.cli.main", "starsmear.pipeline.stages"} <= _imports(f)
     assert _layer("starsmear.cli.main") > _layer("starsmear.sim.scene")
+    assert _layer("starsmear.pipeline.stages") > _layer("starsmear.sim.scene")
 
 
 @pytest.mark.parametrize("code, ok", [
