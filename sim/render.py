@@ -6,9 +6,9 @@ chain, in the order light travels (house style 5):
 1. electrons per star, eq (2) (:mod:`sim.photometry`);
 2. the smeared spot of every star along its true attitude path
    (:mod:`sim.smear`, pixel-integrated Gaussian sub-steps, eq 1 / 4 / 5);
-3. background and dark current, fixed patterns (:mod:`sim.noise`);
-4. shot and read noise, cosmic rays (:mod:`sim.noise`);
-5. ADC, eq (3) (:mod:`sim.adc`).
+3.-5. the detector chain, :func:`sim.detector.detector_chain` (shared with
+   the window renderer): background and dark current, fixed patterns, shot
+   and read noise, cosmic rays (:mod:`sim.noise`), ADC, eq (3) (:mod:`sim.adc`).
 
 ``ideal=True`` stops after step 2 plus the *uniform* expected background and
 mean dark current (float32 electrons, no fixed patterns, no noise, no
@@ -23,10 +23,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from starsmear.core.units import unit_to_radec
-from starsmear.sim.adc import quantize
 from starsmear.sim.attitude import propagate
+from starsmear.sim.detector import detector_chain
 from starsmear.sim.frame import Frame, empty_truth
-from starsmear.sim.noise import DetectorEffects, cosmic_charge, expected_charge, shot_and_read
+from starsmear.sim.noise import DetectorEffects
 from starsmear.sim.photometry import electron_rate
 from starsmear.sim.scene import Scene
 from starsmear.sim.sensor import Sensor
@@ -206,18 +206,8 @@ def render(scene: Scene, sensor: Sensor, *, rng=None, ideal: bool = False,
     W, H = sensor.width_px, sensor.height_px
     img = accumulate(sig.patches, sig.x0, sig.y0, width=W, height=H)
     T = scene.exposure_s
-    if ideal:
-        bg = ((sensor.background_e_per_px_per_s if effects.background else 0.0)
-              + (sensor.dark_current_e_per_s if effects.dark_current else 0.0)) * T
-        pixels = (img + bg).astype(np.float32)
-    else:
-        lam = expected_charge(img, sensor, exposure_s=T, effects=effects)
-        e = shot_and_read(lam, sensor, effects=effects, rng=gen, max_skew=max_skew)
-        if effects.cosmic_rays:
-            cr = cosmic_charge(e.shape, sensor, exposure_s=T, rng=gen)
-            if cr is not None:
-                e += cr
-        pixels = quantize(e, sensor, full_well=effects.full_well)
+    pixels = detector_chain(img, sensor, exposure_s=T, rng=gen, effects=effects, ideal=ideal,
+                            max_skew=max_skew)
     C0, C1, C2 = _attitudes(scene)
     log.debug("rendered %d stars", len(sig.truth))
     return Frame(pixels=pixels, truth=sig.truth, attitude_start=C0, attitude_mid=C1,

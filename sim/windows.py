@@ -28,7 +28,8 @@ bounded (Gaussian tail of the gap between the path and the window) below
 ``NEGLIGIBLE_E`` = 1e-3 e- is not drawn (against a read noise of tens of e-
 per pixel; tested in tests/test_render_windows.py).
 
-Noise: :mod:`sim.noise` applied per window pixel, with the fixed patterns
+Noise: the full frame's detector chain (:func:`sim.detector.detector_chain`,
+:mod:`sim.noise`) applied per window pixel, with the fixed patterns
 (PRNU, DSNU, hot pixels) taken at the window's detector coordinates.  Shot
 and read noise are independent per pixel, so a window equals the crop of a
 full frame in distribution (tested in tests/test_noise.py); overlapping
@@ -55,11 +56,11 @@ from starsmear.sim._window_kernels import (
     origins_on_detector,
     window_pairs,
 )
-from starsmear.sim.adc import quantize
 from starsmear.sim.attitude import propagate
 from starsmear.sim.camera import camera_constants
+from starsmear.sim.detector import detector_chain
 from starsmear.sim.frame import empty_truth
-from starsmear.sim.noise import DetectorEffects, cosmic_charge, expected_charge, shot_and_read
+from starsmear.sim.noise import DetectorEffects
 from starsmear.sim.render import _truth, normalize_rng, on_detector_peak, star_rates
 from starsmear.sim.scene import Scene
 from starsmear.sim.sensor import Sensor
@@ -133,21 +134,10 @@ def render_windows(scene: Scene, sensor: Sensor, centres_xy, size_px: int, *, rn
     gen, _ = normalize_rng(rng)
     effects = effects or DetectorEffects()
     org, index = window_origins(centres_xy, N, sensor)
-    m = len(org)
     T = scene.exposure_s
     stack, truth = window_signal(scene, sensor, org, N, integrated=integrated)
-    if ideal:
-        bg = ((sensor.background_e_per_px_per_s if effects.background else 0.0)
-              + (sensor.dark_current_e_per_s if effects.dark_current else 0.0)) * T
-        pixels = (stack + bg).astype(np.float32)
-    else:
-        lam = expected_charge(stack, sensor, exposure_s=T, effects=effects, origins_xy=org)
-        e = shot_and_read(lam, sensor, effects=effects, rng=gen, max_skew=max_skew)
-        if effects.cosmic_rays and m:
-            cr = cosmic_charge(e.shape, sensor, exposure_s=T, rng=gen)
-            if cr is not None:
-                e += cr
-        pixels = quantize(e, sensor, full_well=effects.full_well)
+    pixels = detector_chain(stack, sensor, exposure_s=T, rng=gen, effects=effects, ideal=ideal,
+                            max_skew=max_skew, origins_xy=org)
     return WindowStack(pixels=pixels, origins_xy=org, index=index, truth=truth)
 
 
