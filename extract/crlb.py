@@ -17,7 +17,8 @@ the calibration give them), as in the ``mlfit`` extractor.
 
 Pixel noise is Poisson shot noise of mu plus Gaussian read noise sigma_r
 plus uniform quantisation of an ADC step g (variance g^2 / 12), in the
-Gaussian approximation of the sum, so that the Fisher information is
+Gaussian approximation of the sum (the one variance model,
+:func:`sim.noise.pixel_variance`), so that the Fisher information is
 
     I = sum_pixels (d mu / d theta)(d mu / d theta)^T / (mu + sigma_r^2 + g^2 / 12)
 
@@ -44,6 +45,7 @@ import numpy as np
 
 from starsmear.core.errors import StarsmearError
 from starsmear.extract.model import smeared_model
+from starsmear.sim.noise import pixel_variance
 from starsmear.sim.sensor import Sensor
 
 __all__ = ["CRLB_DTYPE", "pixelated_streak", "fisher_information", "position_crlb",
@@ -119,8 +121,9 @@ def fisher_information(flux_e, background_e, cx, cy, blur_px, *, shape: tuple[in
                                  substep_px=substep_px)
     S = F[:, None, None] * P
     mu = S + B[:, None, None]
-    var = (mu + read_noise_e ** 2 + adc_gain_e_per_dn ** 2 / 12.0
-           + (prnu_rms * S) ** 2 + fixed_offset_rms_e ** 2)
+    var = pixel_variance(S, B[:, None, None], read_noise_e=read_noise_e,
+                         adc_gain_e_per_dn=adc_gain_e_per_dn, prnu_rms=prnu_rms,
+                         fixed_offset_rms_e=fixed_offset_rms_e)
     w = np.where(mu < full_well_e, 1.0 / var, 0.0).reshape(n, -1)
     J = np.stack([F[:, None, None] * Px, F[:, None, None] * Py, P, np.ones_like(P)],
                  axis=1).reshape(n, 4, -1)

@@ -10,7 +10,8 @@ t_j = (j + 1/2) / K - 1/2 (midpoint rule along the streak, spacing
 sigma.  Free parameters per window: centre (cx, cy) = mid-exposure position,
 flux F (DN) and background B (DN).  The fit minimises
 sum (f - mu)^2 / var with the Gaussian approximation of the Poisson + read +
-quantisation variance var = (mu - bias) / g + (read / g)^2 + 1/12 (DN^2),
+quantisation variance var = (mu - bias) / g + (read / g)^2 + 1/12 (DN^2)
+(:func:`sim.noise.pixel_variance` of the charge (mu - bias) g, over g^2),
 re-evaluated from the model each iteration (iteratively reweighted), which is
 the Gaussian approximation of the maximum-likelihood fit.  Solved for all
 windows at once by damped Gauss-Newton with the analytic Jacobian (4 x 4
@@ -34,6 +35,7 @@ from starsmear.extract.context import FrameContext
 from starsmear.extract.detections import FLAG_FIT_FAILED, empty_detections
 from starsmear.extract.model import smeared_model
 from starsmear.extract.streak import StreakConfig, StreakExtractor
+from starsmear.sim.noise import pixel_variance
 
 __all__ = ["MLFitConfig", "MLFitExtractor"]
 
@@ -93,7 +95,7 @@ class MLFitExtractor:
         cfg = self.config
         sensor = ctx.sensor
         gain = sensor.adc_gain_e_per_dn
-        var0 = (sensor.read_noise_e / gain) ** 2 + 1.0 / 12.0
+        g2 = gain * gain
         f = windows[idx].astype(np.float64)
         N, Nx = f.shape[1:]
         usable = (f < sensor.max_dn).astype(float)
@@ -110,7 +112,10 @@ class MLFitExtractor:
             P, Px, Py = smeared_model(cx, cy, blur, shape=(N, Nx), sigma_px=s,
                                       substep_px=cfg.substep_px)
             mu = B[:, None, None] + F[:, None, None] * P
-            wt = usable / (np.maximum(mu - bias, 0.0) / gain + var0)
+            # variance in DN^2: that of the expected charge (mu - bias) g, over g^2
+            var = pixel_variance(np.maximum(mu - bias, 0.0) * gain, read_noise_e=sensor.read_noise_e,
+                                 adc_gain_e_per_dn=gain) / g2
+            wt = usable / var
             r = f - mu
             J = np.stack([F[:, None, None] * Px, F[:, None, None] * Py, P,
                           np.ones_like(P)], axis=1).reshape(len(idx), 4, -1)

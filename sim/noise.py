@@ -46,7 +46,7 @@ from numba import njit
 from starsmear.sim.sensor import Sensor
 
 __all__ = ["DetectorEffects", "FixedPatterns", "fixed_patterns", "dark_map", "expected_charge",
-           "shot_and_read", "standard_normal", "cosmic_charge", "exact_poisson_range",
+           "pixel_variance", "shot_and_read", "standard_normal", "cosmic_charge", "exact_poisson_range",
            "COSMIC_E_PER_PX", "COSMIC_MAX_LENGTH_PX"]
 
 log = logging.getLogger(__name__)
@@ -205,6 +205,33 @@ def expected_charge(signal_e: np.ndarray, sensor: Sensor, *, exposure_s: float,
             np.float32(sensor.dark_current_e_per_s * exposure_s), uniform,
             lam.reshape(blocks.shape))
     return lam
+
+
+def pixel_variance(signal_e, background_e=0.0, *, read_noise_e: float,
+                   adc_gain_e_per_dn: float = 0.0, prnu_rms: float = 0.0,
+                   fixed_offset_rms_e: float = 0.0):
+    """Variance (e-^2) of a pixel's read-out charge: the one noise-variance model.
+
+    ``var = (S + B) + sigma_r^2 + g^2 / 12 + (prnu_rms S)^2 + fixed_offset_rms_e^2``
+
+    Poisson shot noise of the expected charge S + B (star signal plus sky and
+    dark, e-), Gaussian read noise sigma_r, the uniform quantisation of one
+    ADC step g = ``adc_gain_e_per_dn`` (0: none), and optionally the fixed
+    patterns as if random from pixel to pixel (PRNU on the star signal, an
+    offset rms such as DSNU * T).  It is the variance of the chain of
+    :func:`sim.detector.detector_chain` (before the full-well clip; tested by a
+    Monte Carlo in tests/test_physics_models.py), and is used by the truth's
+    ``PEAK_SNR`` (:mod:`sim.render`), the ``mlfit`` weights and the Cramer-Rao
+    bound (:mod:`extract.crlb`).  Broadcasting; the terms are added in the
+    order written.
+    """
+    S = np.asarray(signal_e, dtype=float)
+    var = S + background_e + read_noise_e ** 2 + adc_gain_e_per_dn ** 2 / 12.0
+    if prnu_rms:
+        var = var + (prnu_rms * S) ** 2
+    if fixed_offset_rms_e:
+        var = var + fixed_offset_rms_e ** 2
+    return var
 
 
 @functools.lru_cache(maxsize=64)

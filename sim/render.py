@@ -26,7 +26,7 @@ from starsmear.core.units import unit_to_radec
 from starsmear.sim.attitude import propagate
 from starsmear.sim.detector import detector_chain
 from starsmear.sim.frame import Frame, empty_truth
-from starsmear.sim.noise import DetectorEffects
+from starsmear.sim.noise import DetectorEffects, pixel_variance
 from starsmear.sim.photometry import electron_rate
 from starsmear.sim.scene import Scene
 from starsmear.sim.sensor import Sensor
@@ -153,7 +153,8 @@ def _truth(scene: Scene, sensor: Sensor, idx, u, flux, peak) -> np.ndarray:
           & (out["Y"] >= -0.5) & (out["Y"] < sensor.height_px - 0.5))
     out["GUIDE"] = (on & (out["VMAG"] >= lo) & (out["VMAG"] <= hi)).astype(np.int16)
     bg = (sensor.background_e_per_px_per_s + sensor.dark_current_e_per_s) * T
-    noise = np.sqrt(peak + bg + sensor.read_noise_e ** 2 + sensor.adc_gain_e_per_dn ** 2 / 12)
+    noise = np.sqrt(pixel_variance(peak, bg, read_noise_e=sensor.read_noise_e,
+                                   adc_gain_e_per_dn=sensor.adc_gain_e_per_dn))
     out["PEAK_SNR"] = peak / noise
     out["LENGTH_PX"] = np.hypot(np.diff(X, axis=1), np.diff(Y, axis=1)).sum(axis=1)
     out["ANGLE_DEG"] = np.degrees(np.arctan2(out["Y_END"] - out["Y_START"],
