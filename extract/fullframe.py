@@ -101,7 +101,7 @@ from starsmear.extract import _coarse_kernels as _coarse
 from starsmear.extract import _patch_kernels as _patch
 from starsmear.extract.context import FrameContext
 from starsmear.extract.detections import FLAG_EDGE, FLAG_SATURATED, empty_detections
-from starsmear.extract.template import smeared_gaussian
+from starsmear.sim.psf import trail_density
 
 __all__ = ["FullFrameConfig", "LineFilter", "detect_streaks", "line_filter_tables",
            "streak_kernel"]
@@ -171,7 +171,7 @@ def streak_kernel(blur_px, sigma_px: float) -> np.ndarray:
     half = int(math.ceil(max(abs(b[0]), abs(b[1])) / 2 + 2.5 * sigma_px))
     c = np.arange(-half, half + 1, dtype=float)
     dx, dy = np.meshgrid(c, c)
-    k = smeared_gaussian(dx, dy, b, sigma_px)
+    k = trail_density(dx, dy, b, sigma_px)
     return (k / np.sqrt((k * k).sum())).astype(np.float32)
 
 
@@ -280,6 +280,9 @@ def line_filter_tables(blur_px: np.ndarray, sigma_px: float) -> LineFilter:
     ext = abs(major)
     J = int(math.ceil(ext / 2 + 4 * sb))
     j = np.arange(-J, J + 1)
+    # the along-track factor of eq (4) (sim.psf.trail_density) on the 2 x 2-binned grid with
+    # the binned width sb, up to a constant (normalised below); the coarse filter is an
+    # approximation of the one model, checked against it in tests/test_fullframe_kernels.py
     if ext > 1e-6:
         w = erf((j + ext / 2) / (math.sqrt(2) * sb)) - erf((j - ext / 2) / (math.sqrt(2) * sb))
     else:
@@ -325,7 +328,7 @@ def _filters(bx: float, by: float, sigma_px: float, half_px: int):
     h = K // 2
     c0 = np.arange(-h, h + 1, dtype=float)
     dx0, dy0 = np.meshgrid(c0, c0)
-    gnorm = math.sqrt(float(np.sum(smeared_gaussian(dx0, dy0, blur, sigma_px) ** 2)))
+    gnorm = math.sqrt(float(np.sum(trail_density(dx0, dy0, blur, sigma_px) ** 2)))
     M = 3 * K - 2
     cg = np.arange(M, dtype=float) - (M // 2)
     ph = (np.arange(_PHASES) + 0.5) / _PHASES - 0.5
@@ -334,7 +337,7 @@ def _filters(bx: float, by: float, sigma_px: float, half_px: int):
     for j, fy in enumerate(ph):
         for i, fx in enumerate(ph):
             dx, dy = np.meshgrid(cg - fx, cg - fy)
-            g = (smeared_gaussian(dx, dy, blur, sigma_px) / gnorm).astype(np.float32)
+            g = (trail_density(dx, dy, blur, sigma_px) / gnorm).astype(np.float32)
             resp[j, i, E - K + 1:E + K, E - K + 1:E + K] = cv2.matchTemplate(g, k, cv2.TM_CCORR)
     for a in (k, resp):
         a.setflags(write=False)

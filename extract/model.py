@@ -4,7 +4,9 @@ A spot of unit flux whose centre moves uniformly by ``blur_px`` (end - start)
 during the exposure, centred at mid-exposure on (cx, cy), integrated over
 each pixel: the average of K pixel-integrated Gaussians along the segment
 (midpoint rule with spacing ``substep_px``), separable in x and y so that
-the image is a batch matrix product of 1-D erf profiles.
+the image is a batch matrix product of 1-D profiles.  The profiles and their
+derivatives are the one spot model, :func:`sim.psf.pixel_gaussian_rows`
+(pinned to GalSim in tests/test_physics_models.py).
 """
 
 from __future__ import annotations
@@ -12,28 +14,20 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.special import ndtr
 
 from starsmear.core.errors import StarsmearError
+from starsmear.sim.psf import pixel_gaussian_rows
 
 __all__ = ["smeared_model"]
 
-_INV_SQRT2PI = 1.0 / math.sqrt(2.0 * math.pi)
-
 
 def _profiles(c: np.ndarray, off: np.ndarray, npx: int, s: float):
-    """1-D pixel integrals and their derivative w.r.t. the centre.
+    """1-D pixel integrals and their derivative w.r.t. the centre (:mod:`sim.psf`).
 
     c : (n,) centres, off : (n, K) offsets along the streak; returns
     g, dg of shape (n, K, npx).
     """
-    e = np.arange(npx + 1, dtype=float) - 0.5
-    u = (e[None, None, :] - c[:, None, None] - off[:, :, None]) / s
-    Phi = ndtr(u)
-    phi = _INV_SQRT2PI * np.exp(-0.5 * u * u)
-    g = Phi[..., 1:] - Phi[..., :-1]
-    dg = -(phi[..., 1:] - phi[..., :-1]) / s
-    return g, dg
+    return pixel_gaussian_rows(c[:, None] + off, npx, s)
 
 
 def smeared_model(cx, cy, blur_px, *, shape, sigma_px: float, substep_px: float = 0.5):

@@ -39,8 +39,8 @@ from starsmear.extract.detections import (
     FLAG_SATURATED,
     start_batch,
 )
-from starsmear.extract.template import smeared_gaussian
 from starsmear.extract.traditional import robust_background
+from starsmear.sim.psf import trail_density
 
 __all__ = ["StreakConfig", "StreakExtractor", "full_template"]
 
@@ -86,7 +86,7 @@ def full_template(blur_px, sigma_px: float, *, max_px: int | None = None) -> np.
         half = K // 2
     c = np.arange(-half, half + 1, dtype=float)
     dx, dy = np.meshgrid(c, c)
-    return smeared_gaussian(dx, dy, b, sigma_px).astype(np.float32)
+    return trail_density(dx, dy, b, sigma_px).astype(np.float32)
 
 
 class StreakExtractor:
@@ -138,7 +138,7 @@ class StreakExtractor:
         cx, cy = cx0.copy(), cy0.copy()
         b3 = blur[:, None, None, :]
         for _ in range(cfg.iterations):
-            w = smeared_gaussian(xx - cx[:, None, None], yy - cy[:, None, None], b3, s)
+            w = trail_density(xx - cx[:, None, None], yy - cy[:, None, None], b3, s)
             w = np.where(w >= cfg.support_frac * w.max(axis=(1, 2), keepdims=True), w, 0.0)
             wd = w * d
             sw = wd.sum(axis=(1, 2))
@@ -149,7 +149,7 @@ class StreakExtractor:
             step = np.where(good, 1.0, 0.0)
             cx = np.clip(cx + step * np.clip(2.0 * np.nan_to_num(dx), -2, 2), 0, Nx - 1)
             cy = np.clip(cy + step * np.clip(2.0 * np.nan_to_num(dy), -2, 2), 0, N - 1)
-        w = smeared_gaussian(xx - cx[:, None, None], yy - cy[:, None, None], b3, s)
+        w = trail_density(xx - cx[:, None, None], yy - cy[:, None, None], b3, s)
         supp = w >= cfg.support_frac * w.max(axis=(1, 2), keepdims=True)
         # flux: matched-filter amplitude estimate sum(w d) / sum(w^2) (unit-flux w)
         flux = (w * d).sum(axis=(1, 2)) / (w * w).sum(axis=(1, 2))

@@ -1,8 +1,14 @@
 """Star-spot templates: static (eqs 1-3), Bresenham dynamic (eqs 6-9), integral (eq 4).
 
 All templates here are small integer grey-level matrices indexed [y, x]
-(the paper stores grey-level templates in the guide catalog), except the
-float profile :func:`smeared_gaussian` that the streak-aware methods use.
+(the paper stores grey-level templates in the guide catalog).  The static and
+complex templates are the one spot model of :mod:`sim.psf` (the renderer's):
+the static one a :class:`sim.psf.GaussianSpot` drawn on the template grid
+through the :class:`sim.psf.SpotModel` protocol, the complex one
+:func:`sim.psf.trail_density` on the cached grid (the fewest numpy calls);
+then eq (3).  :func:`smeared_gaussian`, the float
+profile that the streak-aware methods use, is :func:`sim.psf.trail_density`
+(the name is kept for existing callers).
 
 Streak vectors ``blur_px`` are end - start displacements (x, y) in px; see
 :mod:`extract.context` for the sign convention.  Templates only depend on the
@@ -25,9 +31,9 @@ import functools
 import math
 
 import numpy as np
-from scipy.special import erf
 
 from starsmear.core.errors import StarsmearError
+from starsmear.sim.psf import GaussianSpot, SpotModel, trail_density
 from starsmear.sim.sensor import Sensor
 
 __all__ = [
@@ -41,9 +47,6 @@ __all__ = [
     "smeared_gaussian",
 ]
 
-_SQRT2 = math.sqrt(2.0)
-
-
 def round_half_away(v) -> np.ndarray:
     """Round to the nearest integer, halves away from zero (int64)."""
     v = np.asarray(v, dtype=float)
@@ -54,6 +57,12 @@ def _to_grey(electrons: np.ndarray, sensor: Sensor) -> np.ndarray:
     """Eq (3): I / Q * 2^m, rounded to integers, clipped at 2^m - 1."""
     grey = electrons / sensor.adc_gain_e_per_dn
     return np.minimum(np.floor(grey + 0.5), sensor.max_dn).astype(np.int64)
+
+
+def _draw_centred(spot: SpotModel, size_px: int) -> np.ndarray:
+    """Electrons of ``spot`` (centred on pixel (0, 0)) in the size x size block around it."""
+    h = size_px // 2
+    return spot.draw(-h, -h, size_px, size_px)
 
 
 def static_template(sensor: Sensor, *, flux_e: float, size_px: int = 3,
@@ -81,16 +90,11 @@ def static_template(sensor: Sensor, *, flux_e: float, size_px: int = 3,
         raise StarsmearError(f"static template size must be odd, got {size_px}")
     if not flux_e > 0:
         raise StarsmearError("template flux must be positive")
-    s = sensor.psf_sigma_px
-    h = size_px // 2
-    c = np.arange(-h, h + 1, dtype=float)
-    if sampling == "integrated":
-        g = 0.5 * (erf((c + 0.5) / (_SQRT2 * s)) - erf((c - 0.5) / (_SQRT2 * s)))
-    elif sampling == "centre":
-        g = np.exp(-c * c / (2 * s * s)) / (math.sqrt(2 * math.pi) * s)
-    else:
+    if sampling not in ("integrated", "centre"):
         raise StarsmearError(f"sampling must be 'integrated' or 'centre', got {sampling!r}")
-    return _to_grey(flux_e * np.outer(g, g), sensor)
+    spot = GaussianSpot(x_px=0.0, y_px=0.0, sigma_px=sensor.psf_sigma_px, flux_e=flux_e,
+                        integrated=sampling == "integrated")
+    return _to_grey(_draw_centred(spot, size_px), sensor)
 
 
 def bresenham_line(x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
@@ -212,43 +216,8 @@ def simple_template(static: np.ndarray, blur_px, *, size_px: int = 7) -> np.ndar
     return _crop(w, cx, cy, size_px)
 
 
-def smeared_gaussian(dx, dy, blur_px, sigma_px: float) -> np.ndarray:
-    """Eq (4) in closed form: time-averaged unit-flux Gaussian, density per px^2.
-
-    The centre moves uniformly from -blur/2 to +blur/2 about the
-    mid-exposure position; (dx, dy) are offsets from that position.  Along the
-    motion the average is an erf difference, across it a Gaussian:
-
-        I = exp(-p^2 / 2 s^2) / (sqrt(2 pi) s)
-            * [erf((a + L/2) / (sqrt2 s)) - erf((a - L/2) / (sqrt2 s))] / (2 L)
-
-    with a, p the along- and across-track offsets and L = |blur|.
-
-    Parameters
-    ----------
-    dx, dy : arrays (broadcastable)
-        Offsets (px).
-    blur_px : (..., 2) array
-        Streak vectors, broadcastable against dx[..., None].
-    sigma_px : float
-    """
-    dx = np.asarray(dx, dtype=float)
-    dy = np.asarray(dy, dtype=float)
-    b = np.asarray(blur_px, dtype=float)
-    bx, by = b[..., 0], b[..., 1]
-    L = np.hypot(bx, by)
-    small = L < 1e-6
-    Ls = np.where(small, 1.0, L)
-    ux = np.where(small, 1.0, bx / Ls)
-    uy = np.where(small, 0.0, by / Ls)
-    a = dx * ux + dy * uy
-    p = -dx * uy + dy * ux
-    s = float(sigma_px)
-    across = np.exp(-p * p / (2 * s * s)) / (math.sqrt(2 * math.pi) * s)
-    half = 0.5 * np.where(small, 0.0, L)
-    along_streak = (erf((a + half) / (_SQRT2 * s)) - erf((a - half) / (_SQRT2 * s))) / (2 * Ls)
-    along_point = np.exp(-a * a / (2 * s * s)) / (math.sqrt(2 * math.pi) * s)
-    return across * np.where(small, along_point, along_streak)
+#: Eq (4) in closed form (unit flux, density per px^2): :func:`sim.psf.trail_density`.
+smeared_gaussian = trail_density
 
 
 @functools.lru_cache(maxsize=16)
@@ -262,30 +231,11 @@ def _grid(size_px: int) -> tuple[np.ndarray, np.ndarray]:
     return dx, dy
 
 
-def _smeared_density(dx: np.ndarray, dy: np.ndarray, bx: float, by: float,
-                     s: float) -> np.ndarray:
-    """:func:`smeared_gaussian` for one scalar streak vector, with few numpy calls.
-
-    The same formula; the along-track erf pair is evaluated in one ``erf``
-    call on a stacked array (the closed form's cost on a 7 x 7 grid is call
-    overhead, not arithmetic).
-    """
-    L = math.hypot(bx, by)
-    if L < 1e-6:
-        return np.exp((dx * dx + dy * dy) * (-0.5 / (s * s))) * (1.0 / (2 * math.pi * s * s))
-    ux, uy = bx / L, by / L
-    k = 1.0 / (_SQRT2 * s)
-    a = (dx * ux + dy * uy) * k
-    p = dy * ux - dx * uy
-    e = erf(np.stack((a + 0.5 * L * k, a - 0.5 * L * k)))
-    across = np.exp(p * p * (-0.5 / (s * s)))
-    return across * (e[0] - e[1]) * (1.0 / (2.0 * L * math.sqrt(2 * math.pi) * s))
-
-
 def complex_template(sensor: Sensor, blur_px, *, flux_e: float, size_px: int = 7) -> np.ndarray:
     """The paper's "complex" template: eq (4) in closed form, M x M grey levels.
 
-    Evaluated at pixel centres (eq 4 is a density; the paper samples eq 1 at
+    :func:`sim.psf.trail_density` (the density of :class:`sim.psf.StraightTrail`)
+    evaluated at pixel centres (eq 4 is a density; the paper samples eq 1 at
     pixel centres too), centred exactly on the streak midpoint, converted
     to integer grey levels by eq (3), so its support (non-zero pixels) is
     defined as for the simple template.
@@ -307,8 +257,8 @@ def complex_template(sensor: Sensor, blur_px, *, flux_e: float, size_px: int = 7
     if size_px < 1 or size_px % 2 == 0:
         raise StarsmearError(f"template size M must be odd, got {size_px}")
     dx, dy = _grid(size_px)
-    bx, by = (float(v) for v in np.asarray(blur_px, dtype=float).reshape(2))
-    dens = _smeared_density(dx, dy, bx, by, float(sensor.psf_sigma_px))
+    dens = trail_density(dx, dy, np.asarray(blur_px, dtype=float).reshape(2),
+                         sensor.psf_sigma_px)
     return _to_grey(flux_e * dens, sensor)
 
 

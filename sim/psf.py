@@ -1,20 +1,34 @@
-"""Spot models: the static Gaussian of eq (1) and the smeared spots of eqs (4) and (5).
+"""The one spot model: the Gaussian of eq (1), pixel-integrated or point-sampled, and eq (4).
 
-All models follow one small protocol, :class:`SpotModel`: a total flux and
-``draw(x0, y0, nx, ny)``, the electrons in each pixel of the ``ny x nx``
-block whose first pixel centre is the integer pixel ``(x0, y0)``.  Pixel
-coordinates follow the project convention (0-based, pixel centres at
+Every user of the spot draws it with the functions here: the renderer (the
+profile tables and the direct profiles of :mod:`sim.smear`, and so the window
+kernels of :mod:`sim._window_kernels`), the templates (:mod:`extract.template`),
+the matched filters of ``streak`` and the full-frame detector, the
+``mlfit`` model and the Cramer-Rao bound (:mod:`extract.model`,
+:mod:`extract.crlb`).  Tested against independent references in
+tests/test_physics_models.py: GalSim for the static pixel-integrated and
+point-sampled spots, scipy quadrature of the moving Gaussian for eq (4).
+
+* :func:`pixel_gaussian`: the 1-D weight of a pixel at offset o (pixel
+  centre minus spot centre) from a unit-flux Gaussian of sigma s; the 2-D
+  spot is separable, ``w(ox) w(oy)``.  Two pixel modes:
+
+  - ``integrated=True`` (default): the flux falling on the pixel,
+    Phi((o + 1/2) / s) - Phi((o - 1/2) / s).  Conserves flux.
+  - ``integrated=False``: eq (1) literally, the density sampled at the
+    pixel centre (times the 1 px^2 pixel area).  Its sum differs from the
+    flux by a factor that tends to 1 for s >> 1 px (for s = 0.98 px and a
+    centred spot, the 3 x 3 block holds 0.2 % more than integrated).
+
+* :func:`pixel_gaussian_rows`: the integrated weights over a row of pixels
+  and their derivative with respect to the spot centre (for fits and Fisher
+  information), one normal CDF per pixel edge.
+* :func:`trail_density`: eq (4) in closed form, the time average of a unit
+  Gaussian moving uniformly along a straight segment: a Gaussian across the
+  motion times a difference of erfs along it (a point density).
+
+Pixel coordinates follow the project convention (0-based, pixel centres at
 integers, arrays ``[y, x]``).
-
-Two pixel modes:
-
-* ``integrated=True`` (default): the flux falling on each pixel, i.e. the
-  Gaussian integrated over the pixel (differences of the normal CDF at the
-  pixel edges, separable in x and y).  Conserves flux.
-* ``integrated=False``: eq (1) literally, the Gaussian density *sampled* at
-  the pixel centre (times the 1 px^2 pixel area).  Its sum differs from the
-  flux by a factor that tends to 1 for sigma >> 1 px (for sigma = 0.98 px and
-  a centred spot, the 3 x 3 block holds 0.2 % more than integrated).
 
 Encircled energy: with the paper's 25 um rms radius on 18 um pixels
 (sigma = 0.982 px) a spot centred on a pixel puts 76.3 % of its energy in
@@ -26,15 +40,17 @@ Smear, sign convention: our body rate omega moves a star near the boresight
 by (dx, dy) = (-omega_y, +omega_x) * t * f_px (ds/dt = -omega x s); the
 paper's eqs (4), (6) write (+omega_y, -omega_x).  Magnitudes agree.
 
+Spot objects, behind one small protocol (:class:`SpotModel`: a total flux,
+``draw(x0, y0, nx, ny)`` and ``bounds()``), drawn with the functions above;
+the templates of :mod:`extract.template` are drawn through it:
+
 * :class:`GaussianSpot`: eq (1).
-* :class:`StraightTrail`: eq (4), the time average of a Gaussian moving
-  uniformly along a straight segment, in closed form: a Gaussian across the
-  motion times a difference of erfs along it.  This is a point density; with
-  ``integrated=True`` it is integrated over each pixel by 4 x 4-point
-  Gauss-Legendre quadrature (relative error ~1e-6 for sigma ~ 1 px).
+* :class:`StraightTrail`: eq (4); with ``integrated=True`` the density is
+  integrated over each pixel by 4 x 4-point Gauss-Legendre quadrature
+  (relative error ~1e-6 for sigma ~ 1 px).
 * :class:`SampledTrail`: a weighted sum of static spots at given positions:
-  eq (5) (``SampledTrail.from_segment(..., k=K)``: K spots of Ne/K each) and
-  the sub-stepped true attitude path of :mod:`sim.smear`.
+  eq (5) (``SampledTrail.from_segment(..., k=K)``: K spots of Ne/K each); the
+  sub-stepped true attitude path of :mod:`sim.smear` is its vectorised form.
 """
 
 from __future__ import annotations
@@ -46,15 +62,21 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from scipy.special import erf, ndtr
 
-__all__ = ["SpotModel", "GaussianSpot", "StraightTrail", "SampledTrail",
-           "gaussian_profile_1d", "encircled_energy_3x3"]
+__all__ = ["SpotModel", "GaussianSpot", "StraightTrail", "SampledTrail", "pixel_gaussian",
+           "pixel_gaussian_rows", "trail_density", "gaussian_profile_1d",
+           "encircled_energy_3x3", "STATIC_LENGTH_PX"]
 
 _SQRT2 = math.sqrt(2.0)
 _SQRT2PI = math.sqrt(2.0 * math.pi)
+_INV_SQRT2PI = 1.0 / _SQRT2PI
 # 4-point Gauss-Legendre on [-1/2, 1/2]
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(4)
 _GL_X = _GL_X / 2.0
 _GL_W = _GL_W / 2.0
+
+#: A trail shorter than this (px) is a static spot in :func:`trail_density`
+#: (the closed form's relative difference from eq (1) is ~(L / sigma)^2 / 24).
+STATIC_LENGTH_PX = 1e-6
 
 
 @runtime_checkable
@@ -72,17 +94,145 @@ class SpotModel(Protocol):
         ...  # pragma: no cover
 
 
+def pixel_gaussian(offset_px, sigma_px: float, *, integrated: bool = True) -> np.ndarray:
+    """1-D weight of the pixels at ``offset_px`` (pixel centre - spot centre) of a unit Gaussian.
+
+    Parameters
+    ----------
+    offset_px : array
+        Offsets (px), any shape.
+    sigma_px : float
+        Gaussian sigma (px).
+    integrated : bool
+        Pixel-integrated, Phi((o + 1/2) / s) - Phi((o - 1/2) / s) (default),
+        or the density at the pixel centre, exp(-o^2 / 2 s^2) / (sqrt(2 pi) s).
+
+    Returns
+    -------
+    float64 array of the shape of ``offset_px``; the 2-D spot is the outer
+    product of the x and y weights.
+    """
+    o = np.asarray(offset_px, dtype=float)
+    if integrated:
+        return ndtr((o + 0.5) / sigma_px) - ndtr((o - 0.5) / sigma_px)
+    return np.exp(-0.5 * (o / sigma_px) ** 2) / (_SQRT2PI * sigma_px)
+
+
+def pixel_gaussian_rows(d_px, npx: int, sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """The pixel-integrated :func:`pixel_gaussian` over a row of pixels, and its slope.
+
+    Over the pixels 0 .. npx - 1 of spots at ``d_px``: w[..., i] =
+    ``pixel_gaussian(i - d, sigma_px)``, evaluated once per pixel edge (the
+    upper edge of pixel i is the lower edge of pixel i + 1: npx + 1 normal
+    CDFs instead of 2 npx; equal to the pointwise evaluation to rounding,
+    < 1e-15, tested), and dw = d w / d d, the derivative with respect to the
+    spot centre: -(phi((i - d + 1/2) / s) - phi((i - d - 1/2) / s)) / s, the
+    difference of the Gaussian density at the pixel's two edges (1 / px).
+
+    Parameters
+    ----------
+    d_px : array (...)
+        Spot centres in row coordinates (pixel centres at 0, 1, ...).
+    npx : int
+    sigma_px : float
+
+    Returns
+    -------
+    w, dw : (..., npx) float64 arrays
+    """
+    e = np.arange(npx + 1, dtype=float) - 0.5
+    u = (e - np.asarray(d_px, dtype=float)[..., None]) / sigma_px
+    cdf = ndtr(u)
+    u *= u
+    u *= -0.5
+    pdf = np.exp(u, out=u)
+    w = cdf[..., 1:] - cdf[..., :-1]
+    dw = pdf[..., :-1] - pdf[..., 1:]
+    dw *= _INV_SQRT2PI / sigma_px
+    return w, dw
+
+
+def trail_density(dx, dy, blur_px, sigma_px: float) -> np.ndarray:
+    """Eq (4) in closed form: time-averaged unit-flux Gaussian, density per px^2.
+
+    The centre moves uniformly from -blur/2 to +blur/2 about the
+    mid-exposure position; (dx, dy) are offsets from that position.  Along the
+    motion the average is an erf difference, across it a Gaussian:
+
+        I = exp(-p^2 / 2 s^2) / (sqrt(2 pi) s)
+            * [erf((a + L/2) / (sqrt2 s)) - erf((a - L/2) / (sqrt2 s))] / (2 L)
+
+    with a, p the along- and across-track offsets and L = |blur|; a trail
+    shorter than :data:`STATIC_LENGTH_PX` is the static Gaussian of eq (1).
+
+    Parameters
+    ----------
+    dx, dy : arrays (broadcastable)
+        Offsets (px).
+    blur_px : (2,) or (..., 2) array
+        Streak vectors end - start, broadcastable against dx[..., None].
+    sigma_px : float
+
+    One streak vector (shape (2,)) takes a path with fewer numpy calls (the
+    cost on a small grid is call overhead); it performs the same floating-point
+    operations on every element, so both paths give the same numbers.
+    """
+    dx = np.asarray(dx, dtype=float)
+    dy = np.asarray(dy, dtype=float)
+    b = np.asarray(blur_px, dtype=float)
+    s = float(sigma_px)
+    if b.shape == (2,):
+        return _trail_density_one(dx, dy, float(b[0]), float(b[1]), s)
+    bx, by = b[..., 0], b[..., 1]
+    L = np.hypot(bx, by)
+    small = L < STATIC_LENGTH_PX
+    Ls = np.where(small, 1.0, L)
+    ux = np.where(small, 1.0, bx / Ls)
+    uy = np.where(small, 0.0, by / Ls)
+    a = dx * ux + dy * uy
+    p = -dx * uy + dy * ux
+    across = np.exp(-p * p / (2 * s * s)) / (_SQRT2PI * s)
+    half = 0.5 * np.where(small, 0.0, L)
+    along_streak = (erf((a + half) / (_SQRT2 * s)) - erf((a - half) / (_SQRT2 * s))) / (2 * Ls)
+    along_point = np.exp(-a * a / (2 * s * s)) / (_SQRT2PI * s)
+    return across * np.where(small, along_point, along_streak)
+
+
+def _trail_density_one(dx, dy, bx: float, by: float, s: float) -> np.ndarray:
+    """:func:`trail_density` for one streak vector: the same numbers, fewer numpy calls.
+
+    Rewritten only with identities that are exact in floating point: for a
+    static spot a = dx * 1 + dy * 0 = dx and p = -dx * 0 + dy * 1 = dy; and
+    (-u) v = u (-v), (-u) / c = u / (-c) (rounding is symmetric in sign).
+    """
+    c = 2 * s * s
+    if float(np.hypot(bx, by)) < STATIC_LENGTH_PX:
+        return (np.exp(dy * dy / -c) / (_SQRT2PI * s)) * (np.exp(dx * dx / -c) / (_SQRT2PI * s))
+    L = float(np.hypot(bx, by))
+    ux, uy = bx / L, by / L
+    a = dx * ux + dy * uy
+    p = dx * -uy + dy * ux
+    p *= p
+    p /= -c
+    across = np.exp(p, out=p)
+    across /= _SQRT2PI * s
+    half = 0.5 * L
+    k = _SQRT2 * s
+    along = erf((a + half) / k)
+    along -= erf((a - half) / k)
+    along /= 2 * L
+    across *= along
+    return across
+
+
 def gaussian_profile_1d(centres_px: np.ndarray, mu_px: np.ndarray, sigma_px: float, *,
                         integrated: bool = True) -> np.ndarray:
     """1-D Gaussian weights of unit total at pixel centres (broadcasting).
 
-    ``integrated``: Phi((c + 1/2 - mu)/sigma) - Phi((c - 1/2 - mu)/sigma);
-    otherwise the density at c.
+    :func:`pixel_gaussian` of the offsets ``centres_px - mu_px``.
     """
-    d = np.asarray(centres_px, dtype=float) - mu_px
-    if integrated:
-        return ndtr((d + 0.5) / sigma_px) - ndtr((d - 0.5) / sigma_px)
-    return np.exp(-0.5 * (d / sigma_px) ** 2) / (_SQRT2PI * sigma_px)
+    return pixel_gaussian(np.asarray(centres_px, dtype=float) - mu_px, sigma_px,
+                          integrated=integrated)
 
 
 def encircled_energy_3x3(sigma_px: float, *, dx: float = 0.0, dy: float = 0.0) -> float:
@@ -138,8 +288,11 @@ class GaussianSpot:
     def draw(self, x0: int, y0: int, nx: int, ny: int) -> np.ndarray:
         gx = gaussian_profile_1d(np.arange(x0, x0 + nx), self.x_px, self.sigma_px,
                                  integrated=self.integrated)
-        gy = gaussian_profile_1d(np.arange(y0, y0 + ny), self.y_px, self.sigma_px,
-                                 integrated=self.integrated)
+        if (y0, ny, self.y_px) == (x0, nx, self.x_px):  # a centred square block
+            gy = gx
+        else:
+            gy = gaussian_profile_1d(np.arange(y0, y0 + ny), self.y_px, self.sigma_px,
+                                     integrated=self.integrated)
         return self.flux_e * np.outer(gy, gx)
 
 
@@ -153,7 +306,7 @@ class StraightTrail:
         I = Ne / (2 L) * exp(-b^2 / 2 sigma^2) / (sqrt(2 pi) sigma)
             * [erf((a + L/2) / (sqrt 2 sigma)) - erf((a - L/2) / (sqrt 2 sigma))]
 
-    which tends to eq (1) as L -> 0.
+    which tends to eq (1) as L -> 0 (:func:`trail_density`).
     """
 
     x_start_px: float
@@ -184,21 +337,12 @@ class StraightTrail:
                     self.sigma_px, nsigma)
 
     def density(self, x, y) -> np.ndarray:
-        """Point density (e- per px^2) at (x, y)."""
-        s = self.sigma_px
-        L = self.length_px
+        """Point density (e- per px^2) at (x, y): ``flux_e`` x :func:`trail_density`."""
         xm = 0.5 * (self.x_start_px + self.x_end_px)
         ym = 0.5 * (self.y_start_px + self.y_end_px)
-        dx, dy = np.asarray(x, dtype=float) - xm, np.asarray(y, dtype=float) - ym
-        if L < 1e-9 * s:
-            return self.flux_e * np.exp(-0.5 * (dx * dx + dy * dy) / s ** 2) / (2 * np.pi * s * s)
-        ex = (self.x_end_px - self.x_start_px) / L
-        ey = (self.y_end_px - self.y_start_px) / L
-        a = dx * ex + dy * ey
-        b = -dx * ey + dy * ex
-        across = np.exp(-0.5 * (b / s) ** 2) / (_SQRT2PI * s)
-        along = (erf((a + L / 2) / (_SQRT2 * s)) - erf((a - L / 2) / (_SQRT2 * s))) / (2 * L)
-        return self.flux_e * across * along
+        blur = (self.x_end_px - self.x_start_px, self.y_end_px - self.y_start_px)
+        return self.flux_e * trail_density(np.asarray(x, dtype=float) - xm,
+                                           np.asarray(y, dtype=float) - ym, blur, self.sigma_px)
 
     def draw(self, x0: int, y0: int, nx: int, ny: int) -> np.ndarray:
         xc = np.arange(x0, x0 + nx, dtype=float)

@@ -9,6 +9,9 @@ camera model (:func:`sim.camera.project`); the pixel-integrated (or
 point-sampled) Gaussian spots of all sub-steps are summed.  Per star this is
 :class:`sim.psf.SampledTrail`; here it is vectorised over stars: separable
 x and y profiles (n, K, nx) and (n, K, ny) and one batched matrix product.
+The profiles are the one spot model, :func:`sim.psf.pixel_gaussian`:
+evaluated directly for K <= 4, otherwise interpolated in tables of it
+(:func:`profile_table`, also read by the window kernels).
 
 Rolling shutter (``row_time_s > 0``): row y integrates over
 [t_y - T/2, t_y + T/2] with t_y = (y - (H - 1)/2) * row_time_s.  The
@@ -30,6 +33,7 @@ from scipy.special import ndtr
 
 from starsmear.sim.attitude import AngularMotion, propagate
 from starsmear.sim.camera import project_rotated
+from starsmear.sim.psf import pixel_gaussian
 from starsmear.sim.sensor import Sensor
 
 __all__ = ["Paths", "positions", "sample_paths", "substep_times", "substep_count", "path_substeps",
@@ -167,10 +171,7 @@ def _table(sigma_px: float, npx: int, integrated: bool, dtype) -> tuple[np.ndarr
     o = np.arange(-J, J + 1, dtype=float)
     ph = np.arange(M + 1, dtype=float) / M
     d = o[None, :] - ph[:, None]  # pixel centre minus spot centre
-    if integrated:
-        base = ndtr((d + 0.5) / sigma_px) - ndtr((d - 0.5) / sigma_px)
-    else:
-        base = np.exp(-0.5 * (d / sigma_px) ** 2) / (math.sqrt(2 * math.pi) * sigma_px)
+    base = pixel_gaussian(d, sigma_px, integrated=integrated)
     val = np.zeros((M + 1, 2 * npx - 1))
     c0 = npx - 1  # column of offset 0
     lo, hi = max(-J, -c0), min(J, c0)
@@ -264,11 +265,9 @@ _DIRECT_MAX_SUBSTEPS = 4
 
 
 def _direct_profiles(d_px: np.ndarray, npx: int, sigma_px: float, integrated: bool):
-    """(n, K, npx) float64 profiles by direct evaluation (scipy ``ndtr`` / ``exp``)."""
+    """(n, K, npx) float64 profiles by direct evaluation (:func:`sim.psf.pixel_gaussian`)."""
     c = np.arange(npx, dtype=float)[None, None, :] - np.asarray(d_px, dtype=float)[..., None]
-    if integrated:
-        return ndtr((c + 0.5) / sigma_px) - ndtr((c - 0.5) / sigma_px)
-    return np.exp(-0.5 * (c / sigma_px) ** 2) / (math.sqrt(2 * math.pi) * sigma_px)
+    return pixel_gaussian(c, sigma_px, integrated=integrated)
 
 
 def draw_paths(paths: Paths, flux_e: np.ndarray, sigma_px: float, *, exposure_s: float,

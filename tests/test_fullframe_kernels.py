@@ -8,7 +8,7 @@ extract._patch_kernels) against independent references.
   axis-aligned streak the separable 2-D correlation of ``scipy.ndimage``, to
   float32 rounding of its running sums: 1e-5 of the response's range.
 * Its tables: the along profile is the streak's flux per row (the row sums
-  of ``extract.template.smeared_gaussian`` on the binned grid) to < 2e-4 of
+  of ``sim.psf.trail_density`` on the binned grid) to < 2e-4 of
   its energy, unit norm; the across profile is the cut of a long streak
   along a row.
 * On a noiseless streak (pixel-integrated by oversampling, then binned) its
@@ -31,7 +31,7 @@ from scipy import ndimage
 from starsmear.extract import _coarse_kernels as coarse
 from starsmear.extract import _patch_kernels as patch
 from starsmear.extract.fullframe import _filters, line_filter_tables
-from starsmear.extract.template import smeared_gaussian
+from starsmear.sim.psf import trail_density
 
 SIGMA = math.sqrt(0.98 ** 2 + 1.0 / 12.0)   # pixel-integrated spot of the default sensor
 
@@ -136,7 +136,7 @@ def test_line_filter_tables_model_the_binned_streak(blur):
     bb = b / 2.0 if not lf.transpose else b[::-1] / 2.0
     x = np.arange(-60.0, 60.0, 1.0 / 16.0)
     rows = np.arange(j.min() - 3, j.max() + 4)
-    F = smeared_gaussian(x[None, :], rows[:, None], bb, sb)
+    F = trail_density(x[None, :], rows[:, None], bb, sb)
     flux = F.sum(axis=1)
     ours = np.zeros(len(rows))
     ours[j - rows[0]] = w
@@ -154,7 +154,7 @@ def _binned_streak(b, px, py, n=40, over=4):
     """Noiseless unit-flux streak, pixel-integrated (oversampled) on a 2n x 2n frame, and binned."""
     c = (np.arange(2 * n * over) + 0.5) / over - 0.5
     X, Y = np.meshgrid(c, c)
-    full = smeared_gaussian(X - px, Y - py, b, 0.98).reshape(2 * n, over, 2 * n, over)
+    full = trail_density(X - px, Y - py, b, 0.98).reshape(2 * n, over, 2 * n, over)
     full = full.mean(axis=(1, 3))
     return full, full.reshape(n, 2, n, 2).mean(axis=(1, 3)).astype(np.float32)
 
