@@ -1,13 +1,12 @@
-"""The tabulated spot profiles and batched drawing against direct normal-CDF evaluation."""
+"""The tabulated spot profiles and batched drawing against direct evaluation of the spot model."""
 
 import dataclasses
-import math
 
 import numpy as np
 import pytest
-from scipy.special import ndtr
 
 from starsmear.sim.attitude import AngularMotion
+from starsmear.sim.psf import pixel_gaussian
 from starsmear.sim.render import render
 from starsmear.sim.scene import Scene
 from starsmear.sim.sensor import Sensor
@@ -17,14 +16,13 @@ SIGMA = Sensor().psf_sigma_px
 
 
 def direct_profiles(d, npx, sigma, integrated):
+    """The one spot model (sim.psf.pixel_gaussian, pinned to GalSim in test_physics_models)."""
     c = np.arange(npx, dtype=float)[None, None, :] - np.asarray(d, float)[..., None]
-    if integrated:
-        return ndtr((c + 0.5) / sigma) - ndtr((c - 0.5) / sigma)
-    return np.exp(-0.5 * (c / sigma) ** 2) / (math.sqrt(2 * math.pi) * sigma)
+    return pixel_gaussian(c, sigma, integrated=integrated)
 
 
 def direct_draw(paths, flux, sigma, exposure_s, integrated=True, row_time_s=0.0, cy=0.0):
-    """The pre-table algorithm with exact scipy ndtr: per star, per sub-step, in float64."""
+    """The pre-table algorithm with the exact spot model: per star, per sub-step, in float64."""
     x, y = paths.x_px, paths.y_px
     n, K = x.shape
     pad = NSIGMA * sigma
