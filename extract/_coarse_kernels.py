@@ -203,7 +203,9 @@ def line_filter(d, mesh, t, sh, box, jb0, jb1, tj, tw):
         q = yp % NB
         for p in range(2):
             # the Gaussian taps exp(-z^2 / 2 sh^2), z = i - I - e - p / 2, by
-            # the recurrence of their ratios (two exponentials a row)
+            # the recurrence of their ratios (two exponentials a row): the across
+            # factor of eq (4) (sim.psf.trail_density) inlined for speed; the filter is
+            # tested against that one model in tests/test_fullframe_kernels.py
             z = -I - e - 0.5 * p
             g = math.exp(-0.5 * z * z / (sh * sh))
             ratio = math.exp(-(2.0 * z + 1.0) / (2.0 * sh * sh))

@@ -12,7 +12,10 @@ The profiles read the float32 tables of :func:`sim.smear.profile_table`
 (beyond +-J px from the spot, J = :func:`sim.smear.table_reach_px`, they are
 exactly zero; the weights there are below 1e-17); the value is
 ``val + slope * t`` in float32 at the same phase as :func:`sim.smear.profiles`,
-so the numbers are those of the full frame bit for bit.  Compiled with
+so the numbers are those of the full frame bit for bit.  No copy of the spot
+model here: the tables are built from the one model, :func:`sim.psf.pixel_gaussian`
+(the negligible-pair test in :func:`window_pairs` uses only a Gaussian tail
+bound, Phi(-g / sigma) via ``math.erfc``).  Compiled with
 ``cache=True`` (the machine code is kept in ``__pycache__``).
 """
 
