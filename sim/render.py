@@ -6,9 +6,9 @@ chain, in the order light travels (house style 5):
 1. electrons per star, eq (2) (:mod:`sim.photometry`);
 2. the smeared spot of every star along its true attitude path
    (:mod:`sim.smear`, pixel-integrated Gaussian sub-steps, eq 1 / 4 / 5);
-3. background and dark current, fixed patterns (:mod:`sim.noise`);
-4. shot and read noise, cosmic rays (:mod:`sim.noise`);
-5. ADC, eq (3) (:mod:`sim.adc`).
+3.-5. the detector chain, :func:`sim.detector.detector_chain` (shared with
+   the window renderer): background and dark current, fixed patterns, shot
+   and read noise, cosmic rays (:mod:`sim.noise`), ADC, eq (3) (:mod:`sim.adc`).
 
 ``ideal=True`` stops after step 2 plus the *uniform* expected background and
 mean dark current (float32 electrons, no fixed patterns, no noise, no
@@ -23,10 +23,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from starsmear.core.units import unit_to_radec
-from starsmear.sim.adc import quantize
 from starsmear.sim.attitude import propagate
+from starsmear.sim.detector import detector_chain
 from starsmear.sim.frame import Frame, empty_truth
-from starsmear.sim.noise import DetectorEffects, cosmic_charge, expected_charge, shot_and_read
+from starsmear.sim.noise import DetectorEffects, pixel_variance
 from starsmear.sim.photometry import electron_rate
 from starsmear.sim.scene import Scene, scene_sensor
 from starsmear.sim.sensor import Sensor
@@ -153,7 +153,8 @@ def _truth(scene: Scene, sensor: Sensor, idx, u, flux, peak) -> np.ndarray:
           & (out["Y"] >= -0.5) & (out["Y"] < sensor.height_px - 0.5))
     out["GUIDE"] = (on & (out["VMAG"] >= lo) & (out["VMAG"] <= hi)).astype(np.int16)
     bg = (sensor.background_e_per_px_per_s + sensor.dark_current_e_per_s) * T
-    noise = np.sqrt(peak + bg + sensor.read_noise_e ** 2 + sensor.adc_gain_e_per_dn ** 2 / 12)
+    noise = np.sqrt(pixel_variance(peak, bg, read_noise_e=sensor.read_noise_e,
+                                   adc_gain_e_per_dn=sensor.adc_gain_e_per_dn))
     out["PEAK_SNR"] = peak / noise
     out["LENGTH_PX"] = np.hypot(np.diff(X, axis=1), np.diff(Y, axis=1)).sum(axis=1)
     out["ANGLE_DEG"] = np.degrees(np.arctan2(out["Y_END"] - out["Y_START"],
@@ -208,18 +209,8 @@ def render(scene: Scene, sensor: Sensor | None = None, *, rng=None, ideal: bool 
     W, H = sensor.width_px, sensor.height_px
     img = accumulate(sig.patches, sig.x0, sig.y0, width=W, height=H)
     T = scene.exposure_s
-    if ideal:
-        bg = ((sensor.background_e_per_px_per_s if effects.background else 0.0)
-              + (sensor.dark_current_e_per_s if effects.dark_current else 0.0)) * T
-        pixels = (img + bg).astype(np.float32)
-    else:
-        lam = expected_charge(img, sensor, exposure_s=T, effects=effects)
-        e = shot_and_read(lam, sensor, effects=effects, rng=gen, max_skew=max_skew)
-        if effects.cosmic_rays:
-            cr = cosmic_charge(e.shape, sensor, exposure_s=T, rng=gen)
-            if cr is not None:
-                e += cr
-        pixels = quantize(e, sensor, full_well=effects.full_well)
+    pixels = detector_chain(img, sensor, exposure_s=T, rng=gen, effects=effects, ideal=ideal,
+                            max_skew=max_skew)
     C0, C1, C2 = _attitudes(scene)
     log.debug("rendered %d stars", len(sig.truth))
     return Frame(pixels=pixels, truth=sig.truth, attitude_start=C0, attitude_mid=C1,
