@@ -4,17 +4,73 @@ from __future__ import annotations
 
 NAME = "bench"
 HELP = ("benchmark render, templates, extraction and full-frame detection against peers "
-        "(naive numpy, GalSim, SEP) and every method's error against the Cramér-Rao bound; "
-        "prints and writes a Markdown table")
+        "(naive numpy, GalSim, SEP), every method's error against the Cramér-Rao bound, and "
+        "(opt-in) sweep scaling and the calibration scan; prints and writes a Markdown table")
 
 
 def add_arguments(p) -> None:
-    from starsmear.experiments.bench import add_arguments as add
+    from starsmear.experiments.bench import DEFAULT_SECTIONS, SECTIONS
 
-    add(p)
+    p.add_argument("--quick", action="store_true", help="a reduced run of about a minute")
+    p.add_argument("-o", "--output", default="bench.md", metavar="FILE",
+                   help="Markdown file to write (default bench.md)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the rendered frames")
+    p.add_argument("--reproduce-frames", type=int, default=None, metavar="N",
+                   help="frames of the timed `starsmear reproduce` (default 10; quick 2)")
+    p.add_argument("--sections", default=None,
+                   help=f"comma-separated subset of {','.join(SECTIONS)} (default "
+                        f"{','.join(DEFAULT_SECTIONS)}; sweep and calibrate take minutes)")
+    g = p.add_argument_group("section render")
+    g.add_argument("--render-window-px", type=int, default=20, metavar="N",
+                   help="window size of the window-rendering timings (default 20)")
+    g = p.add_argument_group("section sweep (1 vs 2 workers, fresh processes)")
+    g.add_argument("--sweep-frames", default="50", metavar="N[,N2,...]",
+                   help="frames per condition (4 conditions); several sizes fit start-up + "
+                        "per-frame cost to each configuration (default 50)")
+    g.add_argument("--sweep-repeats", type=int, default=None, metavar="R",
+                   help="repeats of every configuration (default 3; quick 1)")
+    g.add_argument("--sweep-chunk-frames", type=int, default=10, metavar="N",
+                   help="frames per task (default 10)")
+    g.add_argument("--sweep-methods", default="simple,traditional,streak,mlfit",
+                   metavar="M1,M2,...", help="methods of the timed sweeps")
+    g = p.add_argument_group("section calibrate (the reproduction's calibration scan)")
+    g.add_argument("--calibrate-frames", type=int, default=40, metavar="N",
+                   help="frames of the calibrated cell (default 40)")
+    g.add_argument("--calibrate-q", default="36000,40000,44000,48000,100000", metavar="Q1,...",
+                   help="ADC full-scale charges to scan (e-)")
+    g.add_argument("--calibrate-ppm", default="0,1700,1850", metavar="P1,...",
+                   help="plate-scale residuals to scan (ppm)")
+    g.add_argument("--calibrate-workers", type=int, default=1, metavar="W",
+                   help="workers of the calibration sweeps (default 1: in-process)")
+
+
+def _list(text: str, kind=float) -> tuple:
+    from starsmear.core.errors import StarsmearError
+
+    try:
+        return tuple(kind(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise StarsmearError(f"expected a comma-separated list of numbers, got {text!r}") from None
 
 
 def run(args) -> int:
-    from starsmear.experiments.bench import run as run_bench
+    from starsmear.experiments.bench import (
+        DEFAULT_SECTIONS,
+        BenchOptions,
+        run_sections,
+        to_markdown,
+    )
 
-    return run_bench(args)
+    sections = tuple(args.sections.split(",")) if args.sections else DEFAULT_SECTIONS
+    opts = BenchOptions(
+        quick=args.quick, seed=args.seed, reproduce_frames=args.reproduce_frames,
+        render_window_px=args.render_window_px, sweep_frames=_list(args.sweep_frames, int),
+        sweep_repeats=args.sweep_repeats, sweep_chunk_frames=args.sweep_chunk_frames,
+        sweep_methods=tuple(m for m in args.sweep_methods.split(",") if m),
+        calibrate_frames=args.calibrate_frames, calibrate_q_e=_list(args.calibrate_q),
+        calibrate_ppm=_list(args.calibrate_ppm), calibrate_workers=args.calibrate_workers)
+    text = to_markdown(run_sections(sections, opts), opts)
+    with open(args.output, "w") as fh:
+        fh.write(text)
+    print(text, end="")
+    return 0

@@ -118,7 +118,7 @@ def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed) ->
           f"template is the closed form of eq (4) (erf along the motion, Gaussian across), "
           f"{', '.join(f'{v:.2f}×' for v in tr)} the simple method's extraction time here. The "
           "paper's 1900-2400 s per 100 frames were the cost of numerical quadrature of eq (4), not "
-          "of the model (see `python -m experiments.bench` for the quadrature timing).", ""]
+          "of the model (see `starsmear bench --sections templates` for the quadrature timing).", ""]
     s50 = get("simple", 3.1, 50.0)
     t50 = get("traditional", 3.1, 50.0)
     if s50 and t50:

@@ -57,7 +57,7 @@ def _tune_allocator() -> bool:
     also freezes glibc's mmap threshold at 128 KiB: every temporary array above
     it is then mmap-ed and unmapped again, page fault by page fault, and the
     window rendering and extraction run 2.7x slower (measured; see
-    experiments/bench_sweep.py).  Raising the mmap threshold (M_MMAP_THRESHOLD
+    ``starsmear bench --sections sweep``).  Raising the mmap threshold (M_MMAP_THRESHOLD
     = -3) to 256 MiB and the trim threshold (M_TRIM_THRESHOLD = -1) to 512 MiB
     restores the speed of a plain process.
     """

@@ -9,7 +9,7 @@ compiled kernels are loaded and the lazy imports done.  Each worker is then a
 left to load, instead of a fresh interpreter paying ~1 s of imports and first
 calls before its first task.  The forkserver is started at the beginning of
 :func:`experiments.sweep.run_sweep`, so this work overlaps the main
-process's own start-up (measured in ``experiments/bench_sweep.py``).
+process's own start-up (measured by ``starsmear bench --sections sweep``).
 
 The forkserver process is single-threaded when it forks, so the workers are
 safe ``fork`` children.  A failure here only costs speed: the workers import

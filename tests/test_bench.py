@@ -1,11 +1,111 @@
-"""Smoke test of the benchmark runner: a tiny run of two cheap sections produces its tables."""
+"""The benchmark sections: tiny runs of the cheap ones, the pipeline compositions they time,
+and the command line.  The sweep section (minutes of fresh processes) is run by hand only;
+the calibration scan runs on two frames."""
 
 from __future__ import annotations
 
-from starsmear.experiments.bench import run_bench
+import math
+
+import numpy as np
+import pytest
+
+from starsmear.experiments.bench import (
+    DEFAULT_SECTIONS,
+    SECTIONS,
+    BenchOptions,
+    check_sections,
+    run_bench,
+    to_markdown,
+)
+from starsmear.sim.sensor import Sensor
 
 
-def test_bench_templates_and_crlb_sections_run():
+def test_bench_templates_section_runs():
     text = run_bench(quick=True, sections=("templates",))
     assert "quadrature / closed form" in text
     assert text.count("\n| ") >= 4   # header + 3 template rows
+
+
+def test_sections_are_checked_and_ordered():
+    from starsmear.core.errors import StarsmearError
+
+    assert check_sections(["extract", "render"]) == ("render", "extract")
+    assert set(DEFAULT_SECTIONS) <= set(SECTIONS)
+    assert "sweep" not in DEFAULT_SECTIONS and "calibrate" not in DEFAULT_SECTIONS
+    with pytest.raises(StarsmearError, match="unknown bench section"):
+        check_sections(["render", "nope"])
+
+
+def test_render_section_times_the_pipeline_stages():
+    from starsmear.experiments.bench import render
+
+    tables = render.run_section(BenchOptions(quick=True, repeats=1, render_window_px=16), Sensor())
+    head, frame_stages, window_stages, runner = tables
+    (_, full_ms, _), (_, ideal_ms, _), (label, win_ms, _) = head.rows
+    assert all(math.isfinite(v) and v > 0 for v in (full_ms, ideal_ms, win_ms))
+    assert "windows of 16²" in label
+    assert len(frame_stages.rows) == 8 and len(window_stages.rows) == 5
+    (row,) = runner.rows
+    assert "render_windows" in row[0] and row[1] > 0
+    md = to_markdown([("render", tables)], BenchOptions(quick=True))
+    assert "## Render, stage by stage" in md and "### Windows of the sweeps" in md
+
+
+def test_extraction_section_runs_through_the_pipeline():
+    from starsmear.experiments.bench.extraction import bench_extraction
+
+    rows, data = bench_extraction(Sensor(), repeats=1, seed=0, n_windows=12,
+                                  methods=("simple", "mlfit"))
+    # the frame's life as the stages filled it: truth-centred windows cut from the full frame
+    assert data.frame is not None and len(data.guide) == 12
+    w = data.windows
+    assert 0 < len(w) <= 12 and w.pixels.shape[1:] == (w.window_px, w.window_px)
+    centre = w.origins + (w.window_px - 1) / 2
+    assert np.all(np.abs(centre - np.stack([w.truth["X"], w.truth["Y"]], 1)) <= 0.5 + 1e-9)
+    assert [r[0] for r in rows] == ["simple", "mlfit"]
+    assert all(r[1] > 0 for r in rows) and rows[0][2] == 1.0
+    assert rows[1][3] > 0.8  # mlfit finds the bright guide stars of this field
+
+
+def test_crlb_windows_are_centred_on_the_given_pixels():
+    from starsmear.experiments.bench._common import frame_data, omega
+    from starsmear.experiments.bench.crlb import EXPOSURE_S, bench_crlb, crlb_pipeline
+    from starsmear.sim.attitude import AngularMotion
+    from starsmear.sim.scene import Scene
+
+    sensor = Sensor()
+    xy = np.array([[100.3, 200.7], [500.0, 500.49], [900.6, 120.2]])
+    sc = Scene.from_pixels(xy[:, 0], xy[:, 1], sensor=sensor, exposure_s=EXPOSURE_S,
+                           vmag=np.full(3, 4.0), motion=AngularMotion.constant(omega(3.0)))
+    data = crlb_pipeline(("simple",)).run(frame_data(sensor, sc, 0))
+    w = data.windows
+    N = w.window_px
+    assert np.array_equal(w.origins, np.floor(xy - (N - 1) / 2 + 0.5).astype(np.int64))
+    assert np.allclose(np.stack([w.truth["X"], w.truth["Y"]], 1), xy, atol=1e-6)
+    # the exact gyro: the extractors' streak is the rendered one
+    blur = np.stack([w.truth["X_END"] - w.truth["X_START"],
+                     w.truth["Y_END"] - w.truth["Y_START"]], 1)
+    assert np.allclose(w.ctx.blur_px, blur, atol=1e-6)
+    rows = bench_crlb(sensor, rates=(3.0,), vmags=(3.0,), n_stars=9, seed=0,
+                      methods=("mlfit",))
+    (_, _, name, found, ra, rc, ca, cc, qa, qc), = rows
+    assert name == "mlfit" and found == 1.0 and 0.5 < qa < 2.0 and 0.5 < qc < 2.0
+
+
+def test_cli_bench_prints_and_writes(tmp_path, run_cli):
+    out = tmp_path / "b.md"
+    code, stdout, err = run_cli("bench", "--quick", "--sections", "templates", "-o", out)
+    assert code == 0, err
+    assert "quadrature / closed form" in stdout and out.read_text() == stdout
+    code, _, err = run_cli("bench", "--sections", "nope", "-o", out)
+    assert code == 2 and "unknown bench section" in err
+
+
+def test_calibration_scan_returns_its_rows():
+    from starsmear.experiments.calibrate import calibration_scan
+
+    scan = calibration_scan(frames=2, q_values=(40000.0, 48000.0), ppm_values=(0.0, 1700.0))
+    assert [r[0] for r in scan.q_rows] == [40000.0, 48000.0]
+    assert all(0 <= r[2] <= 1 for r in scan.q_rows)
+    assert [r[0] for r in scan.ppm_rows] == [0.0, 1700.0]
+    assert scan.q_used == round(scan.q_best, -3) and math.isfinite(scan.ppm_best)

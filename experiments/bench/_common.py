@@ -1,0 +1,140 @@
+"""What the bench sections share: the options, the result tables, the timing and the scenes."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["BenchOptions", "Table", "median_time", "omega", "catalog_scene", "ms"]
+
+#: the rate axis of every benchmark scene: 30 deg from +x towards +y (as the sweeps)
+RATE_AXIS_RAD = math.radians(30.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BenchOptions:
+    """The knobs of a bench run (the CLI's options; defaults are the full run's).
+
+    quick : a reduced run of about a minute (fewer repeats, frames and cells)
+    seed : seed of the rendered frames
+    repeats : repeats of every timing (None: each section's own, fewer when quick)
+    reproduce_frames : frames of the timed ``starsmear reproduce`` (None: 10, quick 2)
+    render_window_px : window size N of the renderer's window timings
+    sweep_frames : frames per condition of the timed sweeps (several: fit start-up + per frame)
+    sweep_repeats : repeats of every sweep configuration (None: 3, quick 1)
+    sweep_chunk_frames : frames per task of the timed sweeps
+    sweep_methods : methods of the timed sweeps
+    calibrate_frames, calibrate_q_e, calibrate_ppm, calibrate_workers : the calibration scan
+        (:func:`experiments.calibrate.calibration_scan`)
+    """
+
+    quick: bool = False
+    seed: int = 0
+    repeats: int | None = None
+    reproduce_frames: int | None = None
+    render_window_px: int = 20
+    sweep_frames: tuple[int, ...] = (50,)
+    sweep_repeats: int | None = None
+    sweep_chunk_frames: int = 10
+    sweep_methods: tuple[str, ...] = ("simple", "traditional", "streak", "mlfit")
+    calibrate_frames: int = 40
+    calibrate_q_e: tuple[float, ...] = (36000.0, 40000.0, 44000.0, 48000.0, 100000.0)
+    calibrate_ppm: tuple[float, ...] = (0.0, 1700.0, 1850.0)
+    calibrate_workers: int = 1
+
+    def n_repeats(self, full: int = 9, quick: int = 3) -> int:
+        """Repeats of a timing (its median is reported): ``repeats`` if given."""
+        if self.repeats is not None:
+            return int(self.repeats)
+        return quick if self.quick else full
+
+
+@dataclass(frozen=True, kw_only=True)
+class Table:
+    """One result table of a section: raw row values, and how each column prints.
+
+    columns : headers
+    rows : tuples of raw values (numbers, names), one per row
+    formats : per column, a format spec (``".2f"``) or a callable value -> str;
+        ``""`` prints ``str(value)``
+    align : per column ``"l"`` or ``"r"`` (default: numbers right, the rest left)
+    notes : paragraphs printed after the table
+    """
+
+    title: str
+    columns: tuple[str, ...]
+    rows: tuple[tuple, ...]
+    formats: tuple = ()
+    align: str = ""
+    notes: tuple[str, ...] = field(default=())
+    level: int = 2
+
+    def cell(self, j: int, value) -> str:
+        f = self.formats[j] if j < len(self.formats) else ""
+        if callable(f):
+            return f(value)
+        if value is None or (isinstance(value, float) and math.isnan(value)):
+            return "—"
+        return format(value, f) if f else str(value)
+
+    def markdown(self) -> str:
+        out = []
+        if self.title:
+            out += ["#" * self.level + " " + self.title, ""]
+        if self.columns:
+            al = self.align or "".join(
+                "r" if self.rows and isinstance(v, int | float | np.number) else "l"
+                for v in (self.rows[0] if self.rows else [""] * len(self.columns)))
+            out.append("| " + " | ".join(self.columns) + " |")
+            out.append("|" + "|".join("---:" if a == "r" else "---" for a in al) + "|")
+            out += ["| " + " | ".join(self.cell(j, v) for j, v in enumerate(r)) + " |"
+                    for r in self.rows]
+            out.append("")
+        for n in self.notes:
+            out += [n, ""]
+        return "\n".join(out)
+
+
+def median_time(fn: Callable[[], object], repeats: int) -> float:
+    """Median wall time (s, ``time.perf_counter``) of ``repeats`` calls after one warm-up."""
+    fn()  # warm-up (caches, imports, compiled kernels)
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def omega(rate_deg_s: float, axis_rad: float = RATE_AXIS_RAD) -> np.ndarray:
+    """Body rate (rad/s) of ``rate_deg_s`` about an axis in the sensor's x-y plane."""
+    w = math.radians(rate_deg_s)
+    return np.array([w * math.cos(axis_rad), w * math.sin(axis_rad), 0.0])
+
+
+def catalog_scene(sensor, rate_deg_s: float, exposure_s: float,
+                  pointing: Sequence[float] = (1.0, 0.5, 0.2), *, rate_rad_s=None):
+    """The catalog's stars around ``pointing`` (ra, dec, roll in rad), moving at the rate."""
+    from starsmear.experiments.runner import _catalog
+    from starsmear.sim.attitude import AngularMotion
+    from starsmear.sim.scene import Scene
+
+    w = omega(rate_deg_s) if rate_rad_s is None else np.asarray(rate_rad_s, dtype=float)
+    return Scene.from_pointing(*pointing, sensor=sensor, exposure_s=exposure_s,
+                               motion=AngularMotion.constant(w), catalog=_catalog())
+
+
+def frame_data(sensor, scene, rng):
+    """A :class:`~starsmear.pipeline.frame.FrameData` of a simulated frame."""
+    from starsmear.pipeline.frame import FrameData
+
+    return FrameData(sensor=sensor, rng=np.random.default_rng(rng), scene=scene)
+
+
+def ms(t: float) -> str:
+    """Seconds as milliseconds, 3 decimals below 10 ms, 1 above."""
+    return f"{t * 1e3:.3f}" if t < 0.01 else f"{t * 1e3:.1f}"

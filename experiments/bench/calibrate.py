@@ -1,0 +1,26 @@
+"""Section ``calibrate`` (opt-in, an experiment: minutes): the calibration scan of the
+reproduction (:func:`experiments.calibrate.calibration_scan`) as two tables."""
+
+from __future__ import annotations
+
+from starsmear.experiments.bench._common import BenchOptions, Table
+
+__all__ = ["run_section"]
+
+
+def run_section(opts: BenchOptions, sensor=None) -> list[Table]:
+    from starsmear.experiments.calibrate import PAPER_ERR_ARCSEC, PAPER_RATE, calibration_scan
+
+    scan = calibration_scan(frames=opts.calibrate_frames, q_values=opts.calibrate_q_e,
+                            ppm_values=opts.calibrate_ppm, workers=opts.calibrate_workers)
+    return [
+        Table(title=f"Calibration: Table 5 / simple / 3.1 °/s / 50 ms ({opts.calibrate_frames} "
+                    "frames per cell)",
+              columns=("Q (e-)", "gain (e-/DN)", "γ mean", "Δθ mean, perfect calibration (″)"),
+              rows=scan.q_rows, formats=(".0f", ".2f", ".3f", ".2f"), align="rrrr",
+              notes=(f"γ = {PAPER_RATE} at Q ≈ {scan.q_best:.0f} e-",)),
+        Table(title="", columns=("plate-scale residual (ppm)", "Δθ mean (″)"),
+              rows=scan.ppm_rows, formats=(".0f", ".2f"), align="rr",
+              notes=(f"Δθ = {PAPER_ERR_ARCSEC}″ at ≈ {scan.ppm_best:.0f} ppm "
+                     f"(Q = {scan.q_used:.0f})",)),
+    ]
