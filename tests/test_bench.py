@@ -41,12 +41,12 @@ def test_render_section_times_the_pipeline_stages():
 
     tables = render.run_section(BenchOptions(quick=True, repeats=1, render_window_px=16), Sensor())
     head, frame_stages, window_stages, runner = tables
-    (_, full_ms, _), (_, ideal_ms, _), (label, win_ms, _) = head.rows
-    assert all(math.isfinite(v) and v > 0 for v in (full_ms, ideal_ms, win_ms))
+    (_, full_ms, _), (_, ideal_ms, _), (label, win_ms, _), (_, bare_ms, _) = head.rows
+    assert all(math.isfinite(v) and v > 0 for v in (full_ms, ideal_ms, win_ms, bare_ms))
     assert "windows of 16²" in label
     assert len(frame_stages.rows) == 8 and len(window_stages.rows) == 5
-    (row,) = runner.rows
-    assert "render_windows" in row[0] and row[1] > 0
+    stage_row, bare_row = runner.rows
+    assert "render_windows" in stage_row[0] and stage_row[1] > 0 and bare_row[1] > 0
     md = to_markdown([("render", tables)], BenchOptions(quick=True))
     assert "## Render, stage by stage" in md and "### Windows of the sweeps" in md
 

@@ -7,7 +7,8 @@ on.  Measured through the pipeline's stages on a
 * the whole frame: the ``render`` stage (:class:`~starsmear.pipeline.stages.RenderFrame`),
   all noise and ideal, against the 20 ms target;
 * the windows: ``guide`` -> ``track`` (truth mode, fixed N) -> ``render_windows``, the
-  last stage timed, against the 1 ms target;
+  last stage timed (it includes the windows' truth table, which scoring needs), against
+  the 1 ms target, and beside it the same windows from the renderer alone (truth not built);
 * the stages of each path (star spots, accumulation, expected charge, noise, ADC; numpy's
   own normal and Poisson generators on 1024^2 for reference), as shares of the total;
 * the windows of the sweeps: frames of the Table 2 grid at its highest rate (3 deg/s,
@@ -110,12 +111,14 @@ def runner_windows(*, repeats: int, frames: int = RUNNER_FRAMES) -> dict:
 
     Every frame is :func:`experiments.runner.frame_input` run through the stages of
     :func:`experiments.runner.grid_pipeline` before ``render_windows``; that stage is then
-    timed (median of ``repeats`` per frame).  Returns the condition, the windows and the
-    per-frame medians (s).
+    timed (median of ``repeats`` per frame), and so is the renderer alone on the same
+    windows (no truth table).  Returns the condition, the windows and the per-frame
+    medians (s) of both.
     """
     from starsmear.experiments import runner
     from starsmear.experiments.grid import load_grid
     from starsmear.pipeline.stages import Pipeline, RenderWindows
+    from starsmear.sim.windows import render_windows
 
     grid = load_grid(Path(__file__).resolve().parents[1] / "table2.toml")
     cond = max(grid.conditions(), key=lambda c: c.rate_deg_s)
@@ -123,18 +126,22 @@ def runner_windows(*, repeats: int, frames: int = RUNNER_FRAMES) -> dict:
     stages = runner.grid_pipeline(grid, sensor).stages
     cut = next(i for i, s in enumerate(stages) if isinstance(s, RenderWindows))
     before, stage = Pipeline(stages[:cut]), stages[cut]
-    ts, n, N = [], 0, 0
+    ts, bare, n, N = [], [], 0, 0
     for k in range(frames):
         data = before.run(runner.frame_input(grid, cond, k, sensor=sensor))
         n, N = len(data.plan.origins), data.plan.window_px
         ts.append(median_time(lambda data=data: stage.run(data), repeats))
-    return dict(condition=cond.key, n_windows=n, window_px=N, times_s=ts)
+        centres = data.plan.origins + (N - 1) / 2.0
+        bare.append(median_time(lambda data=data, c=centres, N=N: render_windows(
+            data.scene, sensor, c, N, rng=data.rng), repeats))
+    return dict(condition=cond.key, n_windows=n, window_px=N, times_s=ts, bare_times_s=bare)
 
 
 def run_section(opts: BenchOptions, sensor) -> list[Table]:
     """The renderer's timings (see the module docstring); tables of medians."""
     from starsmear.extract.tracking import TrackingConfig
     from starsmear.pipeline import stages as st
+    from starsmear.sim.windows import render_windows
 
     repeats = opts.n_repeats(15, 5)
     N = int(opts.render_window_px)
@@ -150,6 +157,10 @@ def run_section(opts: BenchOptions, sensor) -> list[Table]:
     rw = st.RenderWindows()
     log.info("render: windows")
     t_win = median_time(lambda: rw.run(win_data), repeats)
+    # the renderer alone, as before the pipeline (its lazy truth table never built)
+    centres = win_data.plan.origins + (N - 1) / 2.0
+    t_bare = median_time(lambda: render_windows(scene, sensor, centres, N, rng=data.rng),
+                         repeats)
     n_guide, n_win = len(win_data.guide), len(win_data.plan.origins)
     head = Table(
         title="Render, stage by stage (RA 80°, Dec 30°, 3 °/s about x, 50 ms, all noise)",
@@ -158,12 +169,16 @@ def run_section(opts: BenchOptions, sensor) -> list[Table]:
                1e3 * full / FULL_FRAME_TARGET_MS),
               ("whole frame, ideal (`render` stage, ideal=True)", 1e3 * t_ideal, None),
               (f"{n_win} windows of {N}² px (`guide` -> `track` truth -> `render_windows`)",
-               1e3 * t_win, 1e3 * t_win / WINDOWS_TARGET_MS)),
+               1e3 * t_win, 1e3 * t_win / WINDOWS_TARGET_MS),
+              ("the same windows, renderer only (`sim.windows.render_windows`, no truth table)",
+               1e3 * t_bare, 1e3 * t_bare / WINDOWS_TARGET_MS)),
         formats=("", ".2f", ".2f"),
         notes=(f"Stars in the scene: {len(scene.stars)}, on the detector: {len(frame.truth)}, "
                f"guide stars: {n_guide} ({n_win} windows of {N}² px on the detector).  "
                f"Targets: whole frame ≤ {FULL_FRAME_TARGET_MS:g} ms, windows ≤ "
-               f"{WINDOWS_TARGET_MS:g} ms per frame; medians of {repeats} runs.",),
+               f"{WINDOWS_TARGET_MS:g} ms per frame; medians of {repeats} runs.  The "
+               "`render_windows` stage also builds the windows' truth (the scoring's), which "
+               "the renderer alone leaves unbuilt.",),
     )
     log.info("render: stages")
     frame_rows = _frame_stages(scene, sensor, repeats, full)
@@ -178,12 +193,15 @@ def run_section(opts: BenchOptions, sensor) -> list[Table]:
                     rows=win_rows, formats=fmt, align="lrr", level=3)]
     log.info("render: the sweep runner's windows")
     rc = runner_windows(repeats=repeats, frames=2 if opts.quick else RUNNER_FRAMES)
-    med = float(np.median(rc["times_s"]))
+    rows = []
+    for label, key in (("`render_windows` stage of `grid_pipeline`", "times_s"),
+                       ("renderer only, no truth table", "bare_times_s")):
+        med = float(np.median(rc[key]))
+        rows.append((f"{rc['n_windows']} windows of {rc['window_px']}² px ({label})", 1e3 * med,
+                     1e3 * med / WINDOWS_TARGET_MS, " ".join(f"{1e3 * t:.2f}" for t in rc[key])))
     tables.append(Table(
         title=f"Windows of the sweeps (Table 2 grid, {rc['condition']})", level=3,
         columns=("what", "median ms / frame", "× target", "frames (ms)"),
-        rows=((f"{rc['n_windows']} windows of {rc['window_px']}² px (`render_windows` stage "
-               "of `grid_pipeline`)", 1e3 * med, 1e3 * med / WINDOWS_TARGET_MS,
-               " ".join(f"{1e3 * t:.2f}" for t in rc["times_s"])),),
+        rows=tuple(rows),
         formats=("", ".2f", ".2f", ""), align="lrrl"))
     return tables
