@@ -45,18 +45,22 @@ class GuideStars:
     ids : (n,) int64 catalog ids (HIP)
     u_icrs : (n, 3) ICRS unit vectors at the frame's epoch
     vmag : (n,) V magnitudes
+    rows : (n,) int64 rows of ``scene.stars``, or None when the stars come from a
+        frame's TRUTH table
     """
 
     ids: np.ndarray
     u_icrs: np.ndarray
     vmag: np.ndarray
+    rows: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.ids)
 
     def take(self, index) -> GuideStars:
         """The guide stars ``index`` (an index array), in that order."""
-        return GuideStars(ids=self.ids[index], u_icrs=self.u_icrs[index], vmag=self.vmag[index])
+        return GuideStars(ids=self.ids[index], u_icrs=self.u_icrs[index], vmag=self.vmag[index],
+                          rows=None if self.rows is None else self.rows[index])
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -66,9 +70,9 @@ class Windows:
     pixels : (n, N, N) grey levels (uint16), [k, y, x]
     origins : (n, 2) int64 detector (x, y) of each window's [0, 0]
     star_index : (n,) index into the frame's :class:`GuideStars` of each window's star
-    truth : (n,) rows of sim.frame.TRUTH_DTYPE: the rendered truth of each window's
-        guide star (a row of NaN positions where the star's spot does not touch the
-        detector at all)
+    truth : (n,) rows of sim.frame.TRUTH_DTYPE: the renderer's truth of each window's
+        guide star (:func:`sim.render.star_truth`, or the frame's TRUTH table; a row
+        of NaN positions where a frame's table has no row for the star)
     ctx : what the extractors may know (sensor, exposure, the gyro's streak)
     """
 

@@ -38,7 +38,7 @@ from starsmear.pipeline.frame import Extraction, FrameData, GuideStars, Windows
 from starsmear.pipeline.scoring import score_frame
 from starsmear.sim.camera import project
 from starsmear.sim.frame import empty_truth
-from starsmear.sim.render import render
+from starsmear.sim.render import render, star_truth
 from starsmear.sim.sensor import Sensor
 from starsmear.sim.windows import render_windows
 
@@ -127,7 +127,7 @@ class GuideSelection:
         if self.max_tracked:
             sel = sel[:self.max_tracked]
         guide = GuideStars(ids=np.asarray(stars.ids[sel], dtype=np.int64),
-                           u_icrs=stars.u_icrs[sel], vmag=stars.vmag[sel])
+                           u_icrs=stars.u_icrs[sel], vmag=stars.vmag[sel], rows=sel)
         return dataclasses.replace(data, guide=guide)
 
 
@@ -207,7 +207,9 @@ def _context(data: FrameData, plan) -> FrameContext:
 
 class RenderWindows:
     """Render only the tracking windows (:func:`sim.windows.render_windows`:
-    statistically a crop of the full frame); their truth is the renderer's."""
+    statistically a crop of the full frame); their truth is the renderer's
+    (:func:`sim.render.star_truth` of the windows' guide stars: the rows the full frame's
+    TRUTH table would hold, without drawing every star that touches a window again)."""
 
     name = "render_windows"
     needs = ("scene", "plan", "guide")
@@ -220,7 +222,11 @@ class RenderWindows:
         stack = render_windows(_need(data, "scene"), data.sensor, centres, N, rng=data.rng)
         if len(stack.index) != len(plan.origins):  # both drop windows off the detector
             raise RuntimeError("renderer and tracker disagree on the windows")
-        truth = truth_rows(stack.truth, guide.ids[plan.star_index])
+        scene = data.scene
+        if guide.rows is None:  # guide stars from elsewhere: the stack's own truth table
+            truth = truth_rows(stack.truth, guide.ids[plan.star_index])
+        else:
+            truth = star_truth(scene, data.sensor, guide.rows[plan.star_index])
         win = Windows(pixels=stack.pixels, origins=stack.origins_xy, star_index=plan.star_index,
                       truth=truth, ctx=_context(data, plan))
         return dataclasses.replace(data, windows=win)

@@ -32,7 +32,7 @@ from starsmear.sim.scene import Scene, scene_sensor
 from starsmear.sim.sensor import Sensor
 from starsmear.sim.smear import accumulate, draw_paths, positions, sample_paths
 
-__all__ = ["render", "StarSignal", "star_signal", "normalize_rng"]
+__all__ = ["render", "StarSignal", "star_signal", "star_truth", "normalize_rng"]
 
 log = logging.getLogger(__name__)
 
@@ -116,7 +116,19 @@ def star_rates(scene: Scene, sensor: Sensor, idx: np.ndarray) -> np.ndarray:
     return np.zeros(0)
 
 
+def star_truth(scene: Scene, sensor: Sensor, idx) -> np.ndarray:
+    """Truth rows (:data:`sim.frame.TRUTH_DTYPE`) of the stars ``idx`` of ``scene``, without
+    drawing them: the very positions, trajectory ends and flux of the rendered truth
+    (with a rolling shutter, each star at its own row's mid-exposure); ``PEAK_SNR`` is NaN
+    (it needs the drawn spot).  The scoring of tracking windows needs no more."""
+    idx = np.asarray(idx, dtype=np.int64).reshape(-1)
+    flux = star_rates(scene, sensor, idx) * scene.exposure_s
+    return _truth(scene, sensor, idx, scene.stars.u_icrs[idx].reshape(-1, 3), flux, None)
+
+
 def _truth(scene: Scene, sensor: Sensor, idx, u, flux, peak) -> np.ndarray:
+    """Truth rows of the stars ``idx``; ``peak`` (their brightest expected pixel) gives
+    ``PEAK_SNR``, None leaves it NaN."""
     n = len(idx)
     out = empty_truth(n)
     if n == 0:
@@ -152,10 +164,13 @@ def _truth(scene: Scene, sensor: Sensor, idx, u, flux, peak) -> np.ndarray:
     on = ((out["X"] >= -0.5) & (out["X"] < sensor.width_px - 0.5)
           & (out["Y"] >= -0.5) & (out["Y"] < sensor.height_px - 0.5))
     out["GUIDE"] = (on & (out["VMAG"] >= lo) & (out["VMAG"] <= hi)).astype(np.int16)
-    bg = (sensor.background_e_per_px_per_s + sensor.dark_current_e_per_s) * T
-    noise = np.sqrt(pixel_variance(peak, bg, read_noise_e=sensor.read_noise_e,
-                                   adc_gain_e_per_dn=sensor.adc_gain_e_per_dn))
-    out["PEAK_SNR"] = peak / noise
+    if peak is None:
+        out["PEAK_SNR"] = np.nan
+    else:
+        bg = (sensor.background_e_per_px_per_s + sensor.dark_current_e_per_s) * T
+        noise = np.sqrt(pixel_variance(peak, bg, read_noise_e=sensor.read_noise_e,
+                                       adc_gain_e_per_dn=sensor.adc_gain_e_per_dn))
+        out["PEAK_SNR"] = peak / noise
     out["LENGTH_PX"] = np.hypot(np.diff(X, axis=1), np.diff(Y, axis=1)).sum(axis=1)
     out["ANGLE_DEG"] = np.degrees(np.arctan2(out["Y_END"] - out["Y_START"],
                                              out["X_END"] - out["X_START"]))

@@ -174,3 +174,19 @@ def test_scene_carries_its_sensor_and_a_different_one_is_refused():
     with pytest.raises(StarsmearError, match="field of view"):
         FrameData(scene=scene, sensor=other)
     assert FrameData(scene=scene).sensor is sensor
+
+
+def test_window_truth_is_the_renderers_truth_without_drawing():
+    # star_truth (what RenderWindows scores against) = the rows of the rendered truth table,
+    # bit for bit, with a rolling shutter; only PEAK_SNR (it needs the drawn spot) is left out
+    from starsmear.sim.render import render, star_truth
+
+    grid = _grid(sensor={"row_readout_us": 20.0})
+    fd = frame_input(grid, grid.conditions()[0], 0)
+    fd = st.GuideSelection(max_tracked=20).run(fd)
+    full = render(fd.scene, fd.sensor, rng=0).truth
+    mine = star_truth(fd.scene, fd.sensor, fd.guide.rows)
+    ref = st.truth_rows(full, fd.guide.ids)
+    for name in ("HIP", "X", "Y", "X_START", "Y_START", "X_END", "Y_END", "FLUX_E", "LENGTH_PX"):
+        assert np.array_equal(mine[name], ref[name]), name
+    assert np.all(np.isnan(mine["PEAK_SNR"])) and np.all(ref["PEAK_SNR"] > 0)
