@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import logging
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +23,7 @@ import numpy as np
 from starsmear.catalog.photometry import v_from_hp
 from starsmear.catalog.stars import StarTable
 from starsmear.core.errors import StarsmearError
+from starsmear.core.files import atomic_write
 
 __all__ = ["load_hipparcos", "hipparcos_path", "cache_dir", "parse_hip2"]
 
@@ -121,10 +121,9 @@ def load_hipparcos(path: str | Path | None = None, *, use_cache: bool = True) ->
     if use_cache:
         try:
             cache.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=cache.parent, suffix=".npz.tmp")
-            with os.fdopen(fd, "wb") as fh:
+            # atomic: a concurrent reader never sees half a file
+            with atomic_write(cache, suffix=".npz.tmp") as tmp, open(tmp, "wb") as fh:
                 np.savez(fh, **arrays)
-            os.replace(tmp, cache)  # atomic: a concurrent reader never sees half a file
-        except OSError as exc:
+        except (OSError, StarsmearError) as exc:
             log.warning("cannot write catalog cache %s: %s", cache, exc)
     return _table_from_arrays(arrays)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from functools import cached_property
 from typing import TYPE_CHECKING
@@ -16,7 +17,9 @@ from starsmear.core.units import radec_to_unit
 if TYPE_CHECKING:
     from astropy.time import Time
 
-__all__ = ["StarTable", "julian_year_tt", "DEFAULT_EPOCH", "DEFAULT_EPOCH_JYEAR_TT", "JULIAN_YEAR_S",
+log = logging.getLogger(__name__)
+
+__all__ = ["StarTable", "julian_year_tt", "utc_time", "DEFAULT_EPOCH", "DEFAULT_EPOCH_JYEAR_TT", "JULIAN_YEAR_S",
            "MAS_TO_RAD"]
 
 #: Its Julian year in TT (astropy ``Time(DEFAULT_EPOCH, scale="utc").tt.jyear``; a test
@@ -35,13 +38,38 @@ def julian_year_tt(epoch: str | float | Time) -> float:
 
     if isinstance(epoch, Time):
         return float(epoch.tt.jyear)
-    try:
-        t = Time(epoch, format="isot", scale="utc")
-    except ValueError:
-        raise StarsmearError(
-            f"epoch {epoch!r} is not an ISO-8601 UTC time such as 2021-07-31T16:00:00"
-        ) from None
-    return float(t.tt.jyear)
+    return float(utc_time(epoch).tt.jyear)
+
+
+def utc_time(epoch: str):
+    """An astropy Time of an ISO-8601 UTC string.
+
+    ERFA's "dubious year" warnings (an epoch past the leap-second table,
+    whose UTC - TT offset is then extrapolated) become one log warning per
+    epoch instead of raw warning lines.
+    """
+    import warnings
+
+    from astropy.time import Time
+    from erfa import ErfaWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ErfaWarning)
+        try:
+            t = Time(epoch, format="isot", scale="utc")
+            t.tt  # noqa: B018 - the UTC -> TT conversion is where ERFA warns
+        except ValueError:
+            raise StarsmearError(
+                f"epoch {epoch!r} is not an ISO-8601 UTC time such as 2021-07-31T16:00:00"
+            ) from None
+    if any(issubclass(w.category, ErfaWarning) for w in caught) and epoch not in _WARNED:
+        _WARNED.add(epoch)
+        log.warning("epoch %s is outside the leap-second table: its UTC - TT offset is "
+                    "extrapolated", epoch)
+    return t
+
+
+_WARNED: set = set()
 
 
 @dataclass(frozen=True, eq=False)

@@ -32,6 +32,21 @@ __all__ = ["read_user_catalog"]
 _REQUIRED = ("ra", "dec", "vmag")
 
 
+def _epoch(meta, path: Path) -> float:
+    """The catalog epoch (a Julian year) from ECSV metadata; J2000.0 without one."""
+    import math
+
+    value = (meta or {}).get("epoch", 2000.0)
+    try:
+        epoch = float(value)
+    except (TypeError, ValueError):
+        epoch = math.nan
+    if isinstance(value, bool) or not math.isfinite(epoch) or not 0.0 < epoch < 10000.0:
+        raise StarsmearError(f"catalog {path}: metadata epoch {value!r} is not a Julian year "
+                             "such as 2016.0")
+    return epoch
+
+
 def read_user_catalog(path: str | Path) -> StarTable:
     """Read a CSV / ECSV user catalog; errors name the file, column and row."""
     from astropy.table import Table
@@ -83,10 +98,20 @@ def read_user_catalog(path: str | Path) -> StarTable:
         ids_f = column(idcol, None)
         if np.any(ids_f != np.round(ids_f)):
             raise StarsmearError(f"catalog {path}: column {idcol} must hold integers")
+        big = np.flatnonzero(np.abs(ids_f) >= 2.0 ** 63)
+        if big.size:
+            raise StarsmearError(f"catalog {path}, data row {big[0] + 1}: {idcol} "
+                                 f"{ids_f[big[0]]:g} does not fit a 64-bit integer")
         ids = ids_f.astype(np.int64)
+        uniq, first, counts = np.unique(ids, return_index=True, return_counts=True)
+        if np.any(counts > 1):
+            dup = uniq[counts > 1][0]
+            rows = np.flatnonzero(ids == dup)[:2] + 1
+            raise StarsmearError(f"catalog {path}: {idcol} {dup} is repeated (data rows "
+                                 f"{rows[0]} and {rows[1]}); ids must be unique")
     else:
         ids = np.arange(1, n + 1, dtype=np.int64)
-    epoch = float(table.meta.get("epoch", 2000.0)) if table.meta else 2000.0
+    epoch = _epoch(table.meta, path)
     return StarTable(ids=ids, ra_rad=np.radians(ra), dec_rad=np.radians(dec),
                      pmra_mas_yr=column("pmra", 0.0), pmdec_mas_yr=column("pmdec", 0.0),
                      vmag=vmag, b_v=column("b_v", 0.65), epoch_jyear=epoch,

@@ -7,7 +7,14 @@ import sys
 
 import numpy as np
 
-from starsmear.cli.common import add_pointing_arguments, finite_float, load_sensor
+from starsmear.cli.common import (
+    add_pointing_arguments,
+    check_output,
+    check_pointing,
+    finite_float,
+    load_sensor,
+)
+from starsmear.core.errors import StarsmearError
 
 NAME = "catalog"
 HELP = "list the guide stars on the detector for a pointing (CSV: hip, ra_deg, dec_deg, vmag, x, y)"
@@ -28,17 +35,25 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from starsmear.catalog.load import load_catalog
-    from starsmear.cli.common import atomic_output
+    from starsmear.catalog.stars import julian_year_tt
     from starsmear.core.conventions import DEFAULT_EPOCH
+    from starsmear.core.files import atomic_write
     from starsmear.core.units import unit_to_radec
     from starsmear.sim.attitude import attitude_from_radec_roll
     from starsmear.sim.camera import project
     from starsmear.sim.field import stars_in_field
 
-    for name in ("ra", "dec", "roll", "mag_limit", "mag_bright"):
-        finite_float(f"--{name.replace('_', '-')}", getattr(args, name))
+    check_pointing(args)
+    finite_float("--mag-limit", args.mag_limit)
+    finite_float("--mag-bright", args.mag_bright)
+    if args.mag_bright > args.mag_limit:
+        raise StarsmearError(f"--mag-bright {args.mag_bright:g} is fainter than --mag-limit "
+                             f"{args.mag_limit:g}: no star can be both")
+    if args.output:
+        check_output(args.output)
     sensor = load_sensor(args.sensor)
     epoch = args.epoch or DEFAULT_EPOCH
+    julian_year_tt(epoch)  # a malformed epoch is refused before the catalog is read
     cat = load_catalog(args.catalog)
     C = attitude_from_radec_roll(np.radians(args.ra), np.radians(args.dec), np.radians(args.roll))
     field = stars_in_field(cat, C, sensor, epoch=epoch, max_vmag=args.mag_limit, margin_px=0.0)
@@ -57,7 +72,7 @@ def run(args) -> int:
             w.writerow([int(hip), f"{r:.8f}", f"{d:.8f}", f"{v:.3f}", f"{xx:.4f}", f"{yy:.4f}"])
 
     if args.output:
-        with atomic_output(args.output) as tmp, open(tmp, "w", newline="") as fh:
+        with atomic_write(args.output) as tmp, open(tmp, "w", newline="") as fh:
             write(fh)
     else:
         write(sys.stdout)

@@ -1,41 +1,60 @@
-"""Options and parsing shared by several sub-commands."""
+"""Options and parsing shared by several sub-commands.
+
+The checks themselves live in :mod:`core.validate` (numbers) and
+:mod:`core.files` (output paths), shared with the library; this module only
+names the options.
+"""
 
 from __future__ import annotations
 
-import math
-import os
-import tempfile
-from contextlib import contextmanager
-from pathlib import Path
-
 import numpy as np
 
+from starsmear.core import validate
 from starsmear.core.errors import StarsmearError
+from starsmear.core.files import check_output
+
+__all__ = ["parse_rate", "finite_float", "check_seed", "check_pointing", "load_sensor",
+           "add_pointing_arguments", "check_outputs_distinct"]
 
 
-def parse_rate(text: str) -> np.ndarray:
-    """``WX,WY,WZ`` in deg/s -> rad/s array."""
-    parts = text.split(",")
-    if len(parts) != 3:
-        raise StarsmearError(f"--rate needs three comma-separated values WX,WY,WZ, got {text!r}")
-    try:
-        vals = [float(p) for p in parts]
-    except ValueError:
-        raise StarsmearError(f"--rate values must be numbers, got {text!r}") from None
-    if not all(math.isfinite(v) for v in vals):
-        raise StarsmearError(f"--rate values must be finite, got {text!r}")
+def parse_rate(text: str, name: str = "--rate") -> np.ndarray:
+    """``WX,WY,WZ`` in deg/s -> rad/s array (each axis at most ``MAX_RATE_DEG_S``)."""
+    vals = validate.numbers_list(name, text, count=3)
+    if max(abs(v) for v in vals) > validate.MAX_RATE_DEG_S or \
+            float(np.linalg.norm(vals)) > validate.MAX_RATE_DEG_S:
+        raise StarsmearError(f"{name} {text} is faster than {validate.MAX_RATE_DEG_S:g} deg/s")
     return np.radians(vals)
 
 
 def finite_float(name: str, value: float, *, positive: bool = False,
-                 non_negative: bool = False) -> float:
-    if not math.isfinite(value):
-        raise StarsmearError(f"{name} must be a finite number, got {value!r}")
-    if positive and value <= 0:
-        raise StarsmearError(f"{name} must be positive, got {value:g}")
-    if non_negative and value < 0:
-        raise StarsmearError(f"{name} must not be negative, got {value:g}")
-    return value
+                 non_negative: bool = False, maximum: float | None = None) -> float:
+    return validate.number(name, value, positive=positive, non_negative=non_negative,
+                           maximum=maximum)
+
+
+def check_seed(value, name: str = "--seed") -> int | None:
+    return None if value is None else validate.seed(name, value)
+
+
+def check_pointing(args) -> None:
+    """--ra, --dec (within [-90, 90]) and --roll: finite numbers."""
+    finite_float("--ra", args.ra)
+    validate.number("--dec", args.dec, minimum=-90.0, maximum=90.0)
+    finite_float("--roll", args.roll)
+
+
+def check_outputs_distinct(*pairs: tuple[str, object]) -> None:
+    """Refuse two options that name the same file (the second would overwrite the first)."""
+    from pathlib import Path
+
+    seen: dict = {}
+    for opt, path in pairs:
+        if path is None:
+            continue
+        key = Path(path).resolve()
+        if key in seen:
+            raise StarsmearError(f"{seen[key]} and {opt} name the same file {path}")
+        seen[key] = opt
 
 
 def load_sensor(path: str | None):
@@ -57,24 +76,5 @@ def add_pointing_arguments(p, *, required: bool = True) -> None:
                    help="sensor parameters (TOML); default: the paper's Table 1 sensor")
 
 
-@contextmanager
-def atomic_output(path: str | os.PathLike, suffix: str = ""):
-    """Yield a temporary path beside ``path``; move it into place only on success.
-
-    A failure or interrupt leaves no partial file behind.
-    """
-    path = Path(path)
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise StarsmearError(f"output folder does not exist: {parent}")
-    fd, tmp = tempfile.mkstemp(dir=parent, prefix=f".{path.name}.", suffix=suffix or ".tmp")
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+# re-exported for the command modules: one checker of output paths
+check_output = check_output

@@ -43,19 +43,28 @@ COLUMNS = ["hip", "x", "y", "ok", "window_opened", "x_true", "y_true", "window_x
 
 
 def run(args) -> int:
-    from starsmear.cli.common import atomic_output, finite_float
+    from starsmear.cli.common import check_output, check_seed, finite_float
+    from starsmear.core import validate
     from starsmear.core.errors import StarsmearError
+    from starsmear.core.files import atomic_write
     from starsmear.core.units import radec_to_unit
     from starsmear.extract.context import FrameContext
     from starsmear.extract.registry import get_method
     from starsmear.extract.tracking import TrackingConfig, cut_windows, plan_windows
     from starsmear.sim.fitsio import read_frame
 
-    finite_float("--frame-interval-ms", args.frame_interval_ms, positive=True)
+    finite_float("--frame-interval-ms", args.frame_interval_ms, positive=True,
+                 maximum=validate.MAX_INTERVAL_MS)
     if args.window_px is not None and args.window_px < 3:
         raise StarsmearError("--window-px must be at least 3")
+    check_seed(args.seed)
+    check_output(args.output)
     method = get_method(args.method)
     frame = read_frame(args.frame)
+    side = min(frame.sensor.width_px, frame.sensor.height_px)
+    if args.window_px is not None and args.window_px > side:
+        raise StarsmearError(f"--window-px {args.window_px} is larger than the frame "
+                             f"({frame.sensor.width_px} x {frame.sensor.height_px} px)")
     if frame.ideal:
         raise StarsmearError(f"{args.frame} is an --ideal frame (expected electrons); "
                              "extract works on quantised frames")
@@ -70,7 +79,7 @@ def run(args) -> int:
                        omega_rad_s=tw.omega_gyro_rad_s)
     det = method.extract(windows, tw.origins, ctx)
     row_of = {int(k): i for i, k in enumerate(tw.star_index)}
-    with atomic_output(args.output) as tmp, open(tmp, "w", newline="") as fh:
+    with atomic_write(args.output) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(COLUMNS)
         for gi, g in enumerate(guide):

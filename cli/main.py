@@ -12,12 +12,16 @@ import importlib
 import logging
 import sys
 
-from starsmear.core.errors import StarsmearError
+from starsmear.core.errors import Interrupted, StarsmearError
 
 COMMANDS = ("catalog", "render", "extract", "reproduce", "sweep", "plot", "bench")
 
 
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):  # an option is spelled out: no `--exposure 50`
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
     def error(self, message: str):  # one line, exit 2 (argparse would print usage too)
         sys.stderr.write(f"starsmear: error: {message}\n")
         raise SystemExit(2)
@@ -57,7 +61,17 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # e.g. `starsmear catalog ... | head`
         sys.stderr.close()
         return 0
+    except Interrupted as exc:
+        sys.stderr.write(f"starsmear: interrupted; {exc}\n")
+        return 130
     except KeyboardInterrupt:
         sys.stderr.write("starsmear: interrupted\n")
         return 130
+    except MemoryError:
+        sys.stderr.write("starsmear: error: out of memory\n")
+        return 2
+    except OSError as exc:  # the library turns the expected ones into StarsmearError
+        where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+        sys.stderr.write(f"starsmear: error: cannot access{where}: {exc.strerror or exc}\n")
+        return 2
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from starsmear.core.errors import StarsmearError
+
 NAME = "plot"
 HELP = "plot a sweep's results: error and extraction rate vs rate, and a rate x exposure heat map"
 
@@ -15,13 +17,17 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from starsmear.cli.common import atomic_output
+    from starsmear.cli.common import check_output
     from starsmear.experiments.plots import plot_sweep
     from starsmear.experiments.results_io import read_rows
 
-    rows = read_rows(args.results)
     out = Path(args.output) if args.output else Path(args.results).with_suffix(".png")
-    with atomic_output(out, suffix=out.suffix) as tmp:
-        plot_sweep(rows, tmp)
+    if out.suffix.lower() != ".png":
+        raise StarsmearError(f"the plot is a PNG image: {out} must end in .png")
+    if out.resolve() == Path(args.results).resolve():
+        raise StarsmearError(f"-o {out} would overwrite the results file")
+    check_output(out)
+    rows = read_rows(args.results)
+    plot_sweep(rows, out)  # written atomically
     print(out)
     return 0

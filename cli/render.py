@@ -4,19 +4,23 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import shutil
 from pathlib import Path
 
 import numpy as np
 
 from starsmear.cli.common import (
     add_pointing_arguments,
-    atomic_output,
+    check_output,
+    check_outputs_distinct,
+    check_pointing,
+    check_seed,
     finite_float,
     load_sensor,
     parse_rate,
 )
+from starsmear.core import validate
 from starsmear.core.errors import StarsmearError
+from starsmear.core.files import atomic_write, check_free_space
 
 NAME = "render"
 HELP = "render a star-sensor frame (FITS with WCS and a TRUTH table; optional PNG preview)"
@@ -49,58 +53,95 @@ def _numbered(path: Path, k: int, frames: int) -> Path:
     return path.with_name(f"{path.stem}_{k:04d}{path.suffix}")
 
 
+#: Longest smear (px) that render accepts.  The renderer's work and memory grow with the
+#: square of the streak length (each star's patch is the streak's bounding box): measured
+#: on the default sensor at 3 deg/s, 150 px take 10 s, 300 px 15 s, 510 px 135 s and 1.1 GB,
+#: 1500 px more than 5 minutes.  Past this a frame is refused rather than left running.
+MAX_STREAK_PX = 320.0
+
+
+def _streak_px(sensor, rate_rad_s: np.ndarray, exposure_s: float) -> float:
+    """Upper bound of a star's smear length: cross-boresight rate at the focal length plus
+    the roll rate at the farthest detector corner."""
+    wx, wy, wz = (abs(float(v)) for v in rate_rad_s)
+    r_corner = float(np.hypot(max(sensor.cx_px, sensor.width_px - 1 - sensor.cx_px),
+                              max(sensor.cy_px, sensor.height_px - 1 - sensor.cy_px)))
+    return (float(np.hypot(wx, wy)) * sensor.focal_length_px + wz * r_corner) * exposure_s
+
+
 def _check_space(paths: list[Path], bytes_each: int) -> None:
     parent = paths[0].parent if str(paths[0].parent) else Path(".")
-    if not parent.is_dir():
-        raise StarsmearError(f"output folder does not exist: {parent}")
-    need = bytes_each * len(paths)
-    free = shutil.disk_usage(parent).free
-    if need * 1.1 + 16 * 2 ** 20 > free:
-        raise StarsmearError(f"the sequence needs about {need / 2**20:.0f} MiB but only "
-                             f"{free / 2**20:.0f} MiB are free in {parent}")
+    check_free_space(parent, int(bytes_each * len(paths) * 1.1),
+                     what=f"the {'sequence' if len(paths) > 1 else 'frame'}")
+
+
+def _check(args, sensor, rate):
+    """Every refusal before any work or file: numbers, paths, the size of the job."""
+    out = Path(args.output)
+    paths = [_numbered(out, k, args.frames) for k in range(args.frames)]
+    pngs = [_numbered(Path(args.png), k, args.frames) for k in range(args.frames)] if args.png else []
+    for p in paths[:1] + pngs[:1]:
+        check_output(p)
+    for p in paths[1:] + pngs[1:]:
+        if p.is_dir():
+            raise StarsmearError(f"output file {p} is a folder")
+    check_outputs_distinct(*[("-o", p) for p in paths], *[("--png", p) for p in pngs])
+    streak = _streak_px(sensor, rate, args.exposure_ms * 1e-3)
+    if streak > MAX_STREAK_PX:
+        raise StarsmearError(
+            f"--rate {args.rate} for --exposure-ms {args.exposure_ms:g} smears a star over about "
+            f"{streak:.0f} px, more than the {MAX_STREAK_PX:.0f} px "
+            "that render takes (its time grows with the square of the streak); lower the rate "
+            "or the exposure")
+    bytes_each = sensor.width_px * sensor.height_px * (4 if args.ideal else 2) + 400_000
+    _check_space(paths, bytes_each)
+    return paths, pngs
 
 
 def run(args) -> int:
+    from starsmear.catalog.stars import julian_year_tt
+    from starsmear.experiments.progress import Progress
     from starsmear.sim.attitude import AngularMotion
     from starsmear.sim.fitsio import write_fits
     from starsmear.sim.render import render
     from starsmear.sim.scene import scene_sequence
 
-    for name in ("ra", "dec", "roll"):
-        finite_float(f"--{name}", getattr(args, name))
-    exposure_ms = finite_float("--exposure-ms", args.exposure_ms, positive=True)
+    check_pointing(args)
+    exposure_ms = finite_float("--exposure-ms", args.exposure_ms, positive=True,
+                               maximum=validate.MAX_EXPOSURE_MS)
     rate = parse_rate(args.rate)
-    if args.frames < 1:
-        raise StarsmearError(f"--frames must be at least 1, got {args.frames}")
-    if args.frames > 100_000:
-        raise StarsmearError(f"--frames {args.frames} is too many (at most 100000)")
+    validate.whole("--frames", args.frames, minimum=1, maximum=100_000)
     interval_ms = exposure_ms if args.frame_interval_ms is None else finite_float(
-        "--frame-interval-ms", args.frame_interval_ms, positive=True)
-    if args.seed is not None and args.seed < 0:
-        raise StarsmearError(f"--seed must not be negative, got {args.seed}")
+        "--frame-interval-ms", args.frame_interval_ms, positive=True,
+        maximum=validate.MAX_INTERVAL_MS)
+    if args.frames > 1 and interval_ms < exposure_ms:
+        raise StarsmearError(f"--frame-interval-ms {interval_ms:g} is shorter than the "
+                             f"exposure {exposure_ms:g} ms")
+    check_seed(args.seed)
+    if args.epoch is not None:
+        julian_year_tt(args.epoch)  # a malformed epoch is refused before any work
     sensor = load_sensor(args.sensor)
     seed = int(np.random.SeedSequence().entropy % 2 ** 31) if args.seed is None else args.seed
-    out = Path(args.output)
-    paths = [_numbered(out, k, args.frames) for k in range(args.frames)]
-    pngs = [_numbered(Path(args.png), k, args.frames) for k in range(args.frames)] if args.png else []
-    bytes_each = sensor.width_px * sensor.height_px * (4 if args.ideal else 2) + 400_000
-    _check_space(paths, bytes_each)
+    paths, pngs = _check(args, sensor, rate)
     scenes = scene_sequence(np.radians(args.ra), np.radians(args.dec), np.radians(args.roll),
                             sensor=sensor, exposure_s=exposure_ms * 1e-3, frames=args.frames,
                             interval_s=interval_ms * 1e-3,
                             motion=AngularMotion.constant(rate), epoch=args.epoch)
-    with contextlib.ExitStack() as stack:  # every file appears only if all succeed
+    with contextlib.ExitStack() as stack, Progress(len(scenes), "render") as bar:
+        # every file appears only if all succeed
+        bar.enabled = bar.enabled and len(scenes) > 1
         for k, scene in enumerate(scenes):
             # frame k's noise: SeedSequence([seed, k]) -- independent streams, reproducible
             rng = np.random.default_rng([seed, k])
             frame = render(scene, sensor, rng=rng, ideal=args.ideal)
             frame = type(frame)(**{**frame.__dict__, "seed": seed})
-            tmp = stack.enter_context(atomic_output(paths[k], suffix=".fits"))
+            tmp = stack.enter_context(atomic_write(paths[k], suffix=".fits"))
             write_fits(frame, tmp)
             if pngs:
                 from starsmear.sim.preview import write_png
-                tmp_png = stack.enter_context(atomic_output(pngs[k], suffix=".png"))
+                tmp_png = stack.enter_context(atomic_write(pngs[k], suffix=".png"))
                 write_png(frame, tmp_png)
             log.info("wrote %s (%d stars, %d guide)", paths[k], len(frame.truth),
                      int(frame.truth["GUIDE"].sum()))
+            bar.advance()
     return 0

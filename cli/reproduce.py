@@ -20,11 +20,15 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from starsmear.core.errors import StarsmearError
+    from starsmear.core import validate
+    from starsmear.core.files import check_output_folder
     from starsmear.experiments.reproduce import run_reproduce
 
-    if args.frames < 1:
-        raise StarsmearError(f"--frames must be at least 1, got {args.frames}")
+    validate.whole("--frames", args.frames, minimum=1, maximum=validate.MAX_FRAMES)
+    validate.seed("--seed", args.seed)
+    if args.workers is not None:
+        validate.whole("--workers", args.workers, minimum=1)
+    check_output_folder(args.output)
     out = run_reproduce(args.output, frames=args.frames, seed=args.seed, workers=args.workers,
                         resume=args.resume, progress=False if args.no_progress else None,
                         extra_methods=not args.paper_methods_only)

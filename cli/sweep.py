@@ -12,15 +12,9 @@ HELP = ("run a grid of angular rates x exposures x methods (one row per cell), "
 
 
 def _floats(name):
-    def parse(text):
-        try:
-            vals = [float(t) for t in text.split(",") if t.strip()]
-        except ValueError:
-            raise StarsmearError(f"{name} takes comma-separated numbers, got {text!r}") from None
-        if not vals:
-            raise StarsmearError(f"{name} is empty")
-        return vals
-    return parse
+    from starsmear.core.validate import numbers_list
+
+    return lambda text: numbers_list(name, text)
 
 
 def add_arguments(p) -> None:
@@ -82,12 +76,29 @@ def build_grid(args):
     return Grid.from_mapping(data, source=args.grid or "sweep")
 
 
+def _check_options(args) -> None:
+    """The sweep's own options, with their names, before the grid or any file."""
+    from starsmear.core import validate
+
+    if args.resume and args.overwrite:
+        raise StarsmearError("--resume and --overwrite contradict each other: --resume "
+                             "continues the run, --overwrite starts it again")
+    if args.frames is not None:
+        validate.whole("--frames", args.frames, minimum=1, maximum=validate.MAX_FRAMES)
+    if args.seed is not None:
+        validate.seed("--seed", args.seed)
+    if args.workers is not None:
+        validate.whole("--workers", args.workers, minimum=1)
+    validate.whole("--chunk-frames", args.chunk_frames, minimum=1)
+
+
 def run(args) -> int:
+    from starsmear.experiments.results_io import check_results_path
     from starsmear.experiments.sweep import run_sweep
 
-    if args.chunk_frames < 1:
-        raise StarsmearError("--chunk-frames must be at least 1")
+    _check_options(args)
     grid = build_grid(args)
+    check_results_path(args.output)
     out = run_sweep(grid, Path(args.output), workers=args.workers, scheduler=args.scheduler,
                     resume=args.resume, overwrite=args.overwrite, chunk_frames=args.chunk_frames,
                     progress=None if not args.no_progress else False)

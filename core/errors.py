@@ -6,3 +6,10 @@ class StarsmearError(ValueError):
 
     The CLI prints ``starsmear: error: <message>`` and exits with status 2.
     """
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C, with what the user can do next (``str()``, e.g. "rerun with --resume").
+
+    The CLI prints ``starsmear: interrupted; <message>`` and exits with status 130.
+    """

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from starsmear.core import validate
 from starsmear.core.errors import StarsmearError
 
 __all__ = ["Grid", "Condition", "load_grid", "condition_seed"]
@@ -100,32 +101,60 @@ class Grid:
             for x in getattr(self, name):
                 if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
                     raise StarsmearError(f"grid: {name} values must be finite numbers, got {x!r}")
+        self._check_scalars()
         if any(r < 0 for r in self.rates_deg_s):
             raise StarsmearError("grid: rates must not be negative")
         if any(e <= 0 for e in self.exposures_ms):
             raise StarsmearError("grid: exposures must be positive")
+        if max(self.rates_deg_s) > validate.MAX_RATE_DEG_S:
+            raise StarsmearError(f"grid: rates must be at most {validate.MAX_RATE_DEG_S:g} deg/s")
         if max(self.exposures_ms) > self.frame_interval_ms:
             raise StarsmearError(
                 f"grid: exposure {max(self.exposures_ms):g} ms is longer than the frame "
                 f"interval {self.frame_interval_ms:g} ms")
-        if not isinstance(self.frames, int) or self.frames < 1:
-            raise StarsmearError(f"grid: frames must be a positive whole number, got {self.frames!r}")
         if self.windows not in ("predicted", "truth"):
             raise StarsmearError(f"grid: windows must be 'predicted' or 'truth', got {self.windows!r}")
         object.__setattr__(self, "paper_exposures_ms", tuple(self.paper_exposures_ms))
         if self.paper_exposures_ms and len(self.paper_exposures_ms) != len(self.exposures_ms):
             raise StarsmearError("grid: paper_exposures_ms must match exposures_ms")
-        if self.window_px < 0 or self.max_tracked < 0:
-            raise StarsmearError("grid: window_px and max_tracked must not be negative")
         from starsmear.extract.registry import METHODS
 
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown:
             raise StarsmearError(f"grid: unknown method(s) {unknown}; known: {sorted(METHODS)}")
-        if self.sensor:
-            from starsmear.sim.sensor import Sensor
+        for name in ("sensor", "tracking"):
+            if not isinstance(getattr(self, name), dict):
+                raise StarsmearError(f"grid: {name} must be a table, got {getattr(self, name)!r}")
+        from starsmear.sim.sensor import Sensor
 
-            Sensor.from_mapping(self.sensor)  # validate now, with a clear message
+        sensor = Sensor.from_mapping(self.sensor)  # validate now, with a clear message
+        # a star smeared across the whole detector leaves every tracking window: no frame
+        smear = (math.radians(max(self.rates_deg_s)) * max(self.exposures_ms) * 1e-3
+                 * sensor.focal_length_px)
+        if smear > max(sensor.width_px, sensor.height_px):
+            raise StarsmearError(
+                f"grid: {max(self.rates_deg_s):g} deg/s for {max(self.exposures_ms):g} ms smears "
+                f"a star over {smear:.0f} px, more than the detector "
+                f"({sensor.width_px} x {sensor.height_px} px)")
+
+    def _check_scalars(self) -> None:
+        """Type and range of every single-valued key (a TOML file can hold anything)."""
+        def num(name, **kw):  # checked, kept as given (the fingerprint hashes it)
+            validate.number(f"grid: {name}", getattr(self, name), **kw)
+
+        def whole(name, **kw):
+            object.__setattr__(self, name, validate.whole(f"grid: {name}", getattr(self, name),
+                                                          **kw))
+
+        num("frame_interval_ms", positive=True, maximum=validate.MAX_INTERVAL_MS)
+        num("guide_mag_max")
+        num("model_scale_error_ppm")
+        whole("frames", minimum=1, maximum=validate.MAX_FRAMES)
+        object.__setattr__(self, "seed", validate.seed("grid: seed", self.seed))
+        whole("window_px", minimum=0)
+        whole("max_tracked", minimum=0)
+        if self.table is not None:
+            whole("table")
 
     def conditions(self) -> list[Condition]:
         return [Condition(rate_deg_s=float(r), exposure_ms=float(e), rate_axis_deg=float(a))

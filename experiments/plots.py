@@ -12,6 +12,18 @@ from starsmear.core.errors import StarsmearError
 __all__ = ["plot_sweep", "plot_frame_errors"]
 
 
+def _save(fig, out: Path) -> None:
+    """Save a PNG atomically (core.files: no partial file, the umask's mode) and close it."""
+    from starsmear.core.files import atomic_write
+
+    plt = _pyplot()
+    try:
+        with atomic_write(out, suffix=".png") as tmp:
+            fig.savefig(tmp, dpi=110, format="png")
+    finally:
+        plt.close(fig)
+
+
 def _pyplot():
     import matplotlib
 
@@ -72,8 +84,7 @@ def plot_sweep(rows: list[dict], out: Path) -> Path:
                 title="best method's error (arcsec)")
     fig.colorbar(im, ax=axes[2], label="eq (15) error (arcsec)")
     out = Path(out)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    _save(fig, out)
     return out
 
 
@@ -95,6 +106,5 @@ def plot_frame_errors(curves: dict[str, dict[str, np.ndarray]], out: Path, *, ti
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(title)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    _save(fig, Path(out))
     return Path(out)

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from starsmear.core.files import write_text
+
 __all__ = ["write_table_md", "write_report"]
 
 _TITLES = {
@@ -35,7 +37,7 @@ def write_table_md(table: int, rows: list[dict], spec: dict, path: Path) -> None
                      f"{_f(r['time_100_frames_s'], 3)} |")
     lines += ["", "Δθ: star-pair angular-distance error, eq (15); γ: extraction rate "
               "(extracted / guide stars with an open window); time: extraction only."]
-    Path(path).write_text("\n".join(lines) + "\n")
+    write_text(path, "\n".join(lines) + "\n")
 
 
 def _ratio(a, b) -> str:
@@ -185,4 +187,4 @@ def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed) ->
              f"{np.mean([r['guide_stars_mean'] for r in group_rows]):.1f}.")
     L += ["", "See experiments/paper_common.toml for the reasons of each choice and the one "
           "calibrated parameter.", ""]
-    Path(path).write_text("\n".join(L) + "\n")
+    write_text(path, "\n".join(L) + "\n")

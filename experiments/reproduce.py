@@ -19,11 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from starsmear.core.errors import StarsmearError
+from starsmear.core import validate
+from starsmear.core.files import check_output_folder, os_error
 from starsmear.experiments.grid import Grid
 from starsmear.experiments.results_io import write_rows
 from starsmear.experiments.runner import summary_rows
-from starsmear.experiments.sweep import parts_dir, read_records, run_sweep
+from starsmear.experiments.sweep import check_size, parts_dir, read_records, run_sweep
 
 __all__ = ["run_reproduce", "load_tables", "paper_rows", "PAPER_COLUMNS", "EXTRA_METHODS"]
 
@@ -38,7 +39,7 @@ PAPER_METHODS = ("simple", "complex", "traditional")
 
 
 def _read_toml(name: str) -> dict:
-    with resources.files("experiments").joinpath(name).open("rb") as fh:
+    with resources.files("starsmear.experiments").joinpath(name).open("rb") as fh:
         return tomllib.load(fh)
 
 
@@ -56,7 +57,7 @@ def load_tables() -> dict[int, dict]:
 
 def paper_rows() -> list[dict]:
     """The paper's 18 rows (transcribed into experiments/data/paper_tables.csv)."""
-    with resources.files("experiments").joinpath("data/paper_tables.csv").open() as fh:
+    with resources.files("starsmear.experiments").joinpath("data/paper_tables.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     for r in rows:
         for k in PAPER_COLUMNS:
@@ -81,25 +82,54 @@ def _groups(tables: dict[int, dict]) -> list[tuple[list[int], dict]]:
     return out
 
 
+def _group_grids(tables: dict[int, dict], *, frames: int, seed: int,
+                 extra_methods: bool) -> list[tuple[list[int], Grid]]:
+    out = []
+    for ts, d in _groups(tables):
+        if not extra_methods:
+            d["methods"] = [m for m in d["methods"] if m in PAPER_METHODS]
+        d.update(frames=frames, seed=seed)
+        out.append((ts, Grid.from_mapping(d, source=f"tables {ts}")))
+    return out
+
+
 def run_reproduce(out_dir: str | Path, *, frames: int = 100, seed: int = 0,
                   workers: int | None = None, resume: bool = False, progress: bool | None = None,
                   extra_methods: bool = True) -> Path:
     """Run the six tables and write tables.csv, table2-7.md, fig6/7.png and report.md."""
     out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise StarsmearError(f"{out} exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
+    validate.whole("frames", frames, minimum=1, maximum=validate.MAX_FRAMES)
+    validate.seed("seed", seed)
+    if workers is not None:
+        validate.whole("workers", workers, minimum=1)
+    for _, grid in _group_grids(load_tables(), frames=frames, seed=seed,
+                                extra_methods=extra_methods):
+        check_size(grid)  # every group fits, before the first one runs
+    check_output_folder(out)
+    created = not out.exists()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise os_error(exc, out, action="create") from None
+    try:
+        return _reproduce(out, frames=frames, seed=seed, workers=workers, resume=resume,
+                          progress=progress, extra_methods=extra_methods)
+    except BaseException:
+        if created and not any(out.iterdir()):  # a failure before any work: leave nothing
+            out.rmdir()
+        raise
+
+
+def _reproduce(out: Path, *, frames: int, seed: int, workers: int | None, resume: bool,
+               progress: bool | None, extra_methods: bool) -> Path:
     tables = load_tables()
     paper = paper_rows()
     all_rows: dict[tuple[int, str], dict] = {}
     group_rows: list[dict] = []
     curves: dict[int, dict] = {}
     grids: list[tuple[list[int], Grid]] = []
-    for gi, (ts, d) in enumerate(_groups(tables), start=1):
-        if not extra_methods:
-            d["methods"] = [m for m in d["methods"] if m in PAPER_METHODS]
-        d.update(frames=frames, seed=seed)
-        grid = Grid.from_mapping(d, source=f"tables {ts}")
+    for gi, (ts, grid) in enumerate(_group_grids(tables, frames=frames, seed=seed,
+                                                 extra_methods=extra_methods), start=1):
         grids.append((ts, grid))
         res = out / f"group{gi}.csv"
         run_sweep(grid, res, workers=workers, resume=resume and parts_dir(res).exists(),

@@ -5,12 +5,12 @@ from __future__ import annotations
 import csv
 import math
 import os
-import tempfile
 from pathlib import Path
 
 from starsmear.core.errors import StarsmearError
+from starsmear.core.files import atomic_write
 
-__all__ = ["write_rows", "read_rows", "format_value"]
+__all__ = ["write_rows", "read_rows", "format_value", "check_results_path"]
 
 
 def format_value(v) -> str:
@@ -28,18 +28,36 @@ def format_value(v) -> str:
     return str(v)
 
 
-def write_rows(rows: list[dict], columns: list[str], path: Path) -> None:
-    """Write rows atomically as CSV or (by suffix) Parquet."""
+def check_results_path(path) -> Path:
+    """Refuse a results path that cannot be written, before any work: the suffix, Parquet
+    without pyarrow, a folder in the way, a missing or unwritable folder."""
+    from starsmear.core.files import check_output
+
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
+    if path.suffix.lower() not in (".csv", ".parquet"):
+        raise StarsmearError(f"results file must end in .csv or .parquet, got {path.name}")
+    if path.suffix.lower() == ".parquet":
+        _pyarrow()
+    return check_output(path, what="results file")
+
+
+def _pyarrow():
     try:
-        if path.suffix.lower() == ".parquet":
-            try:
-                import pyarrow as pa
-                import pyarrow.parquet as pq
-            except ImportError:
-                raise StarsmearError("Parquet output needs pyarrow (pip install pyarrow)") from None
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        raise StarsmearError("Parquet output needs pyarrow (pip install pyarrow)") from None
+    return pa, pq
+
+
+def write_rows(rows: list[dict], columns: list[str], path: Path) -> None:
+    """Write rows atomically (:func:`core.files.atomic_write`) as CSV or (by suffix) Parquet."""
+    path = Path(path)
+    parquet = path.suffix.lower() == ".parquet"
+    if parquet:
+        pa, pq = _pyarrow()
+    with atomic_write(path) as tmp:
+        if parquet:
             table = pa.table({c: [r.get(c) for r in rows] for c in columns})
             pq.write_table(table, tmp)
         else:
@@ -48,10 +66,6 @@ def write_rows(rows: list[dict], columns: list[str], path: Path) -> None:
                 w.writerow(columns)
                 for r in rows:
                     w.writerow([format_value(r.get(c)) for c in columns])
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def read_rows(path: str | os.PathLike) -> list[dict]:

@@ -19,18 +19,22 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import shutil
-import tempfile
+import signal
 import time
+from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 
-from starsmear.core.errors import StarsmearError
+from starsmear.core.errors import Interrupted, StarsmearError
+from starsmear.core.files import os_error, write_json
+from starsmear.core.validate import MAX_RECORDS, MAX_TASKS, whole
 from starsmear.experiments.grid import Grid
 from starsmear.experiments.progress import Progress
 
-__all__ = ["run_sweep", "read_records", "parts_dir", "tasks_of"]
+__all__ = ["run_sweep", "read_records", "parts_dir", "tasks_of", "check_size"]
 
 log = logging.getLogger(__name__)
 
@@ -56,18 +60,20 @@ def _task_name(task) -> str:
 
 
 def _write_json_atomic(path: Path, obj) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    write_json(path, obj)  # core.files: the one atomic write
+
+
+def _part_ok(path: Path) -> bool:
+    """A finished part: a readable JSON list (a torn or corrupt file is recomputed)."""
     try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(obj, fh, sort_keys=True)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        return isinstance(json.loads(path.read_text()), list)
+    except (OSError, ValueError, UnicodeDecodeError):
+        return False
 
 
 def _prepare(grid: Grid, results: Path, *, resume: bool, overwrite: bool,
-             chunk_frames: int) -> tuple[Path, list]:
+             chunk_frames: int) -> tuple[Path, list, bool]:
+    """The parts folder, the task list, and whether this call created the folder."""
     pdir = parts_dir(results)
     manifest = {"version": MANIFEST_VERSION, "fingerprint": grid.fingerprint(),
                 "grid": asdict(grid), "chunk_frames": chunk_frames}
@@ -85,18 +91,49 @@ def _prepare(grid: Grid, results: Path, *, resume: bool, overwrite: bool,
             raise StarsmearError(f"{results} was written by a different grid; refusing to resume "
                                  "(nothing was changed)")
         chunk_frames = int(old.get("chunk_frames", chunk_frames))
-    else:
-        if (results.exists() or pdir.exists()) and not overwrite:
+        _check_task_count(grid, chunk_frames)
+        return pdir, tasks_of(grid, chunk_frames), False
+    if not overwrite:
+        if results.exists():
             raise StarsmearError(f"{results} already exists; use --resume to continue it or "
                                  "--overwrite to start again")
         if pdir.exists():
-            shutil.rmtree(pdir)
-        results.unlink(missing_ok=True)
-        pdir.mkdir(parents=True)
-        manifest["chunk_frames"] = chunk_frames
+            raise StarsmearError(f"an unfinished run of {results} is in {pdir}; use --resume to "
+                                 "continue it or --overwrite to start again")
+    if pdir.exists():
+        if not pdir.is_dir():
+            raise StarsmearError(f"{pdir} is in the way (not a folder)")
+        shutil.rmtree(pdir)
+    # the old results file stays until the new one replaces it (atomically, at the end)
+    try:
+        pdir.mkdir()
+    except OSError as exc:
+        raise os_error(exc, pdir, action="create") from None
+    try:
         _write_json_atomic(mpath, manifest)
-    tasks = tasks_of(grid, chunk_frames)
-    return pdir, tasks
+    except BaseException:
+        shutil.rmtree(pdir, ignore_errors=True)
+        raise
+    return pdir, tasks_of(grid, chunk_frames), True
+
+
+def check_size(grid: Grid, chunk_frames: int = 10) -> None:
+    """Refuse a sweep whose task list or per-frame records would not fit in memory."""
+    records = len(grid.conditions()) * grid.frames * len(grid.methods)
+    if records > MAX_RECORDS:
+        raise StarsmearError(
+            f"the sweep would hold {records} per-frame records ({len(grid.conditions())} "
+            f"conditions x {grid.frames} frames x {len(grid.methods)} methods), more than the "
+            f"{MAX_RECORDS} that are summarised in memory; use fewer frames or conditions")
+    _check_task_count(grid, chunk_frames)
+
+
+def _check_task_count(grid: Grid, chunk_frames: int) -> None:
+    n = len(grid.conditions()) * math.ceil(grid.frames / chunk_frames)
+    if n > MAX_TASKS:
+        raise StarsmearError(f"the sweep would be {n} tasks ({len(grid.conditions())} conditions x "
+                             f"{grid.frames} frames / chunk_frames {chunk_frames}); at most "
+                             f"{MAX_TASKS}: use fewer frames or a larger chunk_frames")
 
 
 _WARM_MODULE = "starsmear.experiments.worker_warmup"
@@ -123,7 +160,8 @@ def start_warm_forkserver() -> bool:
     saved = {k: os.environ.get(k) for k in ONE_THREAD_VARS}
     os.environ.update({k: "1" for k in ONE_THREAD_VARS})
     try:
-        forkserver.ensure_running()
+        with _sigint_ignored():  # the server, and every worker forked from it, ignores Ctrl-C
+            forkserver.ensure_running()
     finally:
         for k, v in saved.items():
             if v is None:
@@ -133,15 +171,57 @@ def start_warm_forkserver() -> bool:
     return True
 
 
+@contextmanager
+def _sigint_ignored():
+    """Start child processes with SIGINT ignored (Python keeps an inherited SIG_IGN).
+
+    Ctrl-C reaches the whole process group; the workers must not die of it with a page of
+    tracebacks each: this process catches it and closes the cluster, which stops them.
+    A Ctrl-C in this short window is delivered when it ends.
+    """
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending = []
+    old = signal.signal(signal.SIGINT, lambda *a: pending.append(a))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+    if pending and callable(old):
+        old(*pending[0])
+
+
+def dask_log_level() -> int:
+    """Dask's own loggers: shown with ``-v`` (INFO on the root logger), silent otherwise.
+
+    Dask logs a lost worker, a closing scheduler or a heartbeat after shutdown as
+    ERROR with tracebacks; what the user needs is the one line the CLI prints.
+    """
+    return logging.INFO if logging.getLogger().getEffectiveLevel() <= logging.INFO \
+        else logging.CRITICAL + 10
+
+
+_DASK_LOGGERS = ("distributed", "distributed.scheduler", "distributed.worker",
+                 "distributed.nanny", "distributed.client", "distributed.core",
+                 "distributed.comm", "distributed.batched", "tornado", "asyncio")
+
+
+def _quiet_dask() -> int:
+    level = dask_log_level()
+    for name in _DASK_LOGGERS:
+        logging.getLogger(name).setLevel(level)
+    return level
+
+
 def _client(workers: int | None, scheduler: str | None):
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError:  # pragma: no cover - a dependency
         raise StarsmearError("dask[distributed] is not installed") from None
-    # distributed sets its loggers to INFO on import; keep the CLI quiet unless -v
-    level = logging.getLogger().getEffectiveLevel()
-    for name in ("distributed", "distributed.scheduler", "distributed.worker", "distributed.nanny"):
-        logging.getLogger(name).setLevel(max(level, logging.WARNING))
+    level = _quiet_dask()  # distributed sets its loggers to INFO on import
     if scheduler:
         try:
             return Client(scheduler, timeout="5s"), None
@@ -150,9 +230,10 @@ def _client(workers: int | None, scheduler: str | None):
                                  f"{str(exc).splitlines()[0]}") from None
         except ValueError as exc:
             raise StarsmearError(f"bad scheduler address {scheduler!r}: {exc}") from None
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None, worker_dashboard_address=None,
-                           silence_logs=max(level, logging.WARNING))
+    with _sigint_ignored():  # spawned workers (no forkserver) inherit the ignored SIGINT
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None, worker_dashboard_address=None,
+                               silence_logs=level)
     return Client(cluster), cluster
 
 
@@ -179,16 +260,58 @@ def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = N
         Fork the local workers from a warm forkserver (:func:`start_warm_forkserver`);
         False spawns them as Dask does by default (benchmarks of what that costs).
     """
+    from starsmear.experiments.results_io import check_results_path
+
     results = Path(results)
-    if results.suffix.lower() not in (".csv", ".parquet"):
-        raise StarsmearError(f"results file must end in .csv or .parquet, got {results.name}")
-    if not results.parent.exists():
-        raise StarsmearError(f"output folder does not exist: {results.parent}")
-    if workers is not None and workers < 1:
-        raise StarsmearError("--workers must be at least 1")
-    pdir, tasks = _prepare(grid, results, resume=resume, overwrite=overwrite,
-                           chunk_frames=chunk_frames)
-    missing = [t for t in tasks if not (pdir / f"{_task_name(t)}.json").exists()]
+    if resume and overwrite:
+        raise StarsmearError("resume and overwrite contradict each other: resume continues "
+                             "the run, overwrite starts it again")
+    check_results_path(results)
+    if workers is not None:
+        whole("workers", workers, minimum=1)
+    whole("chunk_frames", chunk_frames, minimum=1)
+    check_size(grid, chunk_frames)
+    pdir, tasks, created = _prepare(grid, results, resume=resume, overwrite=overwrite,
+                                    chunk_frames=chunk_frames)
+    try:
+        _run_tasks(grid, results, pdir, tasks, workers=workers, scheduler=scheduler,
+                   progress=progress, label=label, force_cluster=force_cluster,
+                   warm_workers=warm_workers)
+        write_results_file(grid, results)
+    except BaseException as exc:
+        kept = any(pdir.glob("c*.json"))
+        if created and not kept:  # nothing to resume: leave nothing behind
+            shutil.rmtree(pdir, ignore_errors=True)
+        if isinstance(exc, KeyboardInterrupt) and kept:
+            raise Interrupted(f"rerun with --resume to continue ({pdir.name}/ keeps the "
+                              "finished tasks)") from None
+        if isinstance(exc, LostCluster):
+            raise StarsmearError(f"{exc}" + ("; rerun with --resume to continue" if kept
+                                             else "")) from None
+        raise
+    return results
+
+
+class LostCluster(StarsmearError):
+    """The Dask scheduler or its workers went away mid-sweep."""
+
+
+def write_results_file(grid: Grid, results: Path) -> None:
+    from starsmear.experiments.runner import write_results
+
+    write_results(grid, read_records(results), results)
+
+
+def _run_tasks(grid: Grid, results: Path, pdir: Path, tasks: list, *, workers, scheduler,
+               progress, label, force_cluster, warm_workers) -> None:
+    missing = []
+    for t in tasks:
+        part = pdir / f"{_task_name(t)}.json"
+        if part.exists() and not _part_ok(part):
+            log.warning("part %s is corrupt; recomputing it", part)
+            part.unlink()
+        if not part.exists():
+            missing.append(t)
     log.info("%d tasks, %d to run", len(tasks), len(missing))
     in_process = not force_cluster and scheduler is None and (workers or os.cpu_count() or 1) == 1
     # local workers are forked from a warm forkserver, started now so that its imports
@@ -196,7 +319,7 @@ def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = N
     start_method = "spawn"
     if missing and warm_workers and not in_process and scheduler is None and start_warm_forkserver():
         start_method = "forkserver"
-    from starsmear.experiments.runner import run_chunk, write_results
+    from starsmear.experiments.runner import run_chunk
 
     gmap = asdict(grid)
     bar = Progress(len(tasks), label, done=len(tasks) - len(missing),
@@ -214,8 +337,6 @@ def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = N
             _run_on_dask(grid, gmap, missing, pdir, bar, workers=workers, scheduler=scheduler,
                          start_method=start_method)
     log.info("tasks finished in %.1f s", time.monotonic() - t0)
-    write_results(grid, read_records(results), results)
-    return results
 
 
 def _run_on_dask(grid: Grid, gmap: dict, missing: list, pdir: Path, bar: Progress, *,
@@ -237,12 +358,45 @@ def _run_on_dask(grid: Grid, gmap: dict, missing: list, pdir: Path, bar: Progres
                                      retries=2, pure=False): t for t in missing}
             for fut in as_completed(futures):
                 t = futures[fut]
-                _write_json_atomic(pdir / f"{_task_name(t)}.json", fut.result())
+                try:
+                    records = fut.result()
+                except _lost_errors() as exc:
+                    raise LostCluster(_lost_message(exc, scheduler)) from None
+                _write_json_atomic(pdir / f"{_task_name(t)}.json", records)
                 bar.advance()
+        except _lost_errors() as exc:
+            raise LostCluster(_lost_message(exc, scheduler)) from None
         finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            _close_quietly(client, cluster)
+
+
+def _lost_errors() -> tuple:
+    from concurrent.futures import CancelledError
+
+    from distributed import KilledWorker
+    from distributed.comm.core import CommClosedError
+
+    return (CancelledError, KilledWorker, CommClosedError, OSError, TimeoutError)
+
+
+def _lost_message(exc: BaseException, scheduler: str | None) -> str:
+    from distributed import KilledWorker
+
+    if isinstance(exc, KilledWorker):
+        return "a task killed its Dask workers three times (out of memory?)"
+    where = f"the Dask scheduler at {scheduler}" if scheduler else "the local Dask cluster"
+    return f"lost {where} mid-sweep"
+
+
+def _close_quietly(client, cluster) -> None:
+    """Close the client and the local cluster; a scheduler already gone is no error."""
+    for obj in (client, cluster):
+        if obj is None:
+            continue
+        try:
+            obj.close(timeout=10) if obj is client else obj.close()
+        except Exception as exc:  # noqa: BLE001 - closing what is already lost
+            log.info("closing %s: %s", type(obj).__name__, exc)
 
 
 def read_records(results: str | os.PathLike) -> list[dict]:

@@ -67,6 +67,14 @@ def write_fits(frame: Frame, path: str | Path) -> None:
     fits_hdulist(frame).writeto(path, overwrite=True, output_verify="exception", checksum=False)
 
 
+def _starts_like_fits(path: Path) -> bool:
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(9) == b"SIMPLE  ="
+    except OSError:
+        return False
+
+
 def read_frame(path: str | Path) -> Frame:
     """A :class:`Frame` from a FITS file written by :func:`write_fits`.
 
@@ -76,20 +84,34 @@ def read_frame(path: str | Path) -> Frame:
         Unreadable file or a FITS file without the starsmear layout.
     """
     path = Path(path)
-    try:
-        with fits.open(path, memmap=False) as hdul:
-            hdr = hdul[0].header
-            data = hdul[0].data
-            pixels = np.asarray(data, dtype=data.dtype.newbyteorder("="))
-            truth_hdu = hdul["TRUTH"]
-            truth = np.zeros(len(truth_hdu.data), dtype=TRUTH_DTYPE)
-            for name in TRUTH_DTYPE.names:
-                truth[name] = truth_hdu.data[name]
-            att = np.array(hdul["ATTITUDE"].data, dtype=float)
-    except FileNotFoundError:
-        raise StarsmearError(f"frame file not found: {path}") from None
-    except (OSError, KeyError, TypeError, ValueError) as exc:
-        raise StarsmearError(f"{path} is not a starsmear frame: {exc}") from None
+    with warnings.catch_warnings(record=True) as caught:  # astropy warns of truncation
+        warnings.simplefilter("always")
+        try:
+            with fits.open(path, memmap=False) as hdul:
+                hdr = hdul[0].header
+                data = hdul[0].data
+                pixels = np.asarray(data, dtype=data.dtype.newbyteorder("="))
+                truth_hdu = hdul["TRUTH"]
+                truth = np.zeros(len(truth_hdu.data), dtype=TRUTH_DTYPE)
+                for name in TRUTH_DTYPE.names:
+                    truth[name] = truth_hdu.data[name]
+                att = np.array(hdul["ATTITUDE"].data, dtype=float)
+            error = None
+        except FileNotFoundError:
+            raise StarsmearError(f"frame file not found: {path}") from None
+        except IsADirectoryError:
+            raise StarsmearError(f"frame file {path} is a folder") from None
+        except (OSError, KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+            error = exc
+    truncated = any("truncated" in str(w.message).lower() for w in caught) or (
+        error is not None and _starts_like_fits(path) and path.stat().st_size % 2880 != 0)
+    if truncated:
+        raise StarsmearError(f"{path} is truncated (an incomplete FITS file)")
+    if error is not None:
+        first = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise StarsmearError(f"{path} is not a starsmear frame: {first}")
+    for w in caught:  # anything else astropy said goes to the log, not the terminal
+        log.info("%s: %s", path, w.message)
     sensor_kw = {}
     motion_kw = {name: np.zeros(3) for name in _MOTION}
     for key, value in hdr.items():

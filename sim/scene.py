@@ -40,15 +40,19 @@ def epoch_plus(epoch: str, dt_s: float) -> str:
     """ISO-8601 UTC ``epoch`` advanced by ``dt_s`` seconds (microsecond precision)."""
     if dt_s == 0:
         return epoch
-    from astropy.time import Time, TimeDelta
+    import warnings
 
-    try:
-        t = Time(epoch, format="isot", scale="utc")
-    except ValueError:
-        raise StarsmearError(f"epoch {epoch!r} is not an ISO-8601 UTC time") from None
-    t = t + TimeDelta(dt_s, format="sec")
-    t.precision = 6
-    return t.isot
+    from astropy.time import TimeDelta
+    from erfa import ErfaWarning
+
+    from starsmear.catalog.stars import utc_time
+
+    t = utc_time(epoch)
+    with warnings.catch_warnings():  # utc_time has said it once
+        warnings.simplefilter("ignore", ErfaWarning)
+        t = t + TimeDelta(dt_s, format="sec")
+        t.precision = 6
+        return t.isot
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -156,7 +160,7 @@ def scene_sequence(ra_rad: float, dec_rad: float, roll_rad: float = 0.0, *, sens
     is ``k * interval_s`` later, its attitude propagated along ``motion``.
     """
     if frames < 1:
-        raise StarsmearError(f"--frames must be at least 1, got {frames}")
+        raise StarsmearError(f"frames must be at least 1, got {frames}")
     if frames > 1 and (not np.isfinite(interval_s) or interval_s < exposure_s):
         raise StarsmearError("the frame interval must be finite and at least the exposure")
     if catalog is None:

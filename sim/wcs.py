@@ -111,6 +111,10 @@ def make_wcs(C_mid: np.ndarray, sensor: Sensor, *, sip_order: int = 5) -> tuple[
     w.wcs.crval = [ra0, dec0]
     w.wcs.cd = cd
     w.wcs.radesys = "ICRS"
+    # The CD matrix maps onto (east, north) at CRVAL, i.e. the native pole of the TAN
+    # projection at native longitude 180 deg.  That is WCSLIB's default LONPOLE only while
+    # CRVAL2 < 90: at dec = +90 exactly it would pick 0 and rotate the sky by 180 deg.
+    w.wcs.lonpole = 180.0
     w.pixel_shape = (sensor.width_px, sensor.height_px)
     fit = None
     if sensor.has_distortion:

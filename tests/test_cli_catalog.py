@@ -104,4 +104,4 @@ def test_output_file_written_atomically(run_cli, tmp_path):
     assert code == 0 and out.read_text().startswith("hip,ra_deg")
     assert [p.name for p in tmp_path.iterdir()] == ["stars.csv"]  # no temporary left over
     code, _, err = run_cli("catalog", "--ra", 83.8, "--dec", -5.4, "-o", tmp_path / "no" / "x.csv")
-    assert code == 2 and "output folder does not exist" in err
+    assert code == 2 and "does not exist" in err

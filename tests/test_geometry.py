@@ -8,13 +8,12 @@ import numpy as np
 import pytest
 from astropy.coordinates import SkyCoord
 
+from starsmear.core.units import radec_to_unit, unit_to_radec
 from starsmear.sim.attitude import (
     AngularMotion,
     attitude_from_radec_roll,
     propagate,
     radec_roll_from_attitude,
-    radec_to_unit,
-    unit_to_radec,
 )
 from starsmear.sim.camera import project, unproject
 from starsmear.sim.sensor import Sensor

@@ -35,7 +35,7 @@ def test_tables_csv_has_the_papers_rows_and_columns(runs):
 
     a, _ = runs
     ours = _read(a / "tables.csv")
-    with resources.files("experiments").joinpath("data/paper_tables.csv").open() as fh:
+    with resources.files("starsmear.experiments").joinpath("data/paper_tables.csv").open() as fh:
         paper = list(csv.DictReader(fh))
     assert list(ours[0]) == list(paper[0])
     assert len(ours) == 18

@@ -207,7 +207,7 @@ def test_grid_file_and_parquet_output(tmp_path, run_cli):
 
     import pyarrow.parquet as pq
 
-    grid = resources.files("experiments").joinpath("table2.toml")
+    grid = resources.files("starsmear.experiments").joinpath("table2.toml")
     out = tmp_path / "g.parquet"
     code, _, err = run_cli("sweep", "--grid", grid, "--frames", 2, "--rates", "1,3", "--workers", 1,
                            "--no-progress", "-o", out)
