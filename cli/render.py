@@ -53,13 +53,6 @@ def _numbered(path: Path, k: int, frames: int) -> Path:
     return path.with_name(f"{path.stem}_{k:04d}{path.suffix}")
 
 
-#: Longest smear (px) that render accepts.  The renderer's work and memory grow with the
-#: square of the streak length (each star's patch is the streak's bounding box): measured
-#: on the default sensor at 3 deg/s, 150 px take 10 s, 300 px 15 s, 510 px 135 s and 1.1 GB,
-#: 1500 px more than 5 minutes.  Past this a frame is refused rather than left running.
-MAX_STREAK_PX = 320.0
-
-
 def _streak_px(sensor, rate_rad_s: np.ndarray, exposure_s: float) -> float:
     """Upper bound of a star's smear length: cross-boresight rate at the focal length plus
     the roll rate at the farthest detector corner."""
@@ -87,10 +80,10 @@ def _check(args, sensor, rate):
             raise StarsmearError(f"output file {p} is a folder")
     check_outputs_distinct(*[("-o", p) for p in paths], *[("--png", p) for p in pngs])
     streak = _streak_px(sensor, rate, args.exposure_ms * 1e-3)
-    if streak > MAX_STREAK_PX:
+    if streak > validate.MAX_SMEAR_PX:
         raise StarsmearError(
             f"--rate {args.rate} for --exposure-ms {args.exposure_ms:g} smears a star over about "
-            f"{streak:.0f} px, more than the {MAX_STREAK_PX:.0f} px "
+            f"{streak:.0f} px, more than the {validate.MAX_SMEAR_PX:.0f} px "
             "that render takes (its time grows with the square of the streak); lower the rate "
             "or the exposure")
     bytes_each = sensor.width_px * sensor.height_px * (4 if args.ideal else 2) + 400_000

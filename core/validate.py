@@ -18,7 +18,7 @@ from starsmear.core.errors import StarsmearError
 
 __all__ = ["number", "whole", "seed", "numbers_list", "MAX_SEED", "MAX_FRAMES",
            "MAX_RATE_DEG_S", "MAX_EXPOSURE_MS", "MAX_INTERVAL_MS", "MAX_TASKS",
-           "MAX_RECORDS"]
+           "MAX_RECORDS", "MAX_SMEAR_PX"]
 
 #: Largest seed (a FITS ``SEED`` card and numpy's SeedSequence both hold it).
 MAX_SEED = 2 ** 63 - 1
@@ -29,6 +29,12 @@ MAX_TASKS = 1_000_000
 #: Most per-frame records of one sweep (conditions x frames x methods): they are summarised
 #: in memory, about 3 kB each.
 MAX_RECORDS = 1_000_000
+#: Longest smear of a star in one exposure (px) that render and sweeps accept.  The
+#: renderer's work and memory grow with the square of the streak length (each star's patch
+#: is the streak's bounding box): on the default sensor at 3 deg/s, 150 px took 10 s, 300 px
+#: 15 s, 510 px 135 s and 1.1 GB, 1500 px more than 5 minutes.  Past this a frame is refused
+#: rather than left running.
+MAX_SMEAR_PX = 320.0
 #: Largest angular rate (per axis and composite), deg/s: 1000 turns a second is no star sensor.
 MAX_RATE_DEG_S = 3600.0
 #: Longest exposure, ms (one minute).

@@ -128,14 +128,14 @@ class Grid:
         from starsmear.sim.sensor import Sensor
 
         sensor = Sensor.from_mapping(self.sensor)  # validate now, with a clear message
-        # a star smeared across the whole detector leaves every tracking window: no frame
+        # the work of a frame grows with the square of the smear (core.validate.MAX_SMEAR_PX)
         smear = (math.radians(max(self.rates_deg_s)) * max(self.exposures_ms) * 1e-3
                  * sensor.focal_length_px)
-        if smear > max(sensor.width_px, sensor.height_px):
+        if smear > validate.MAX_SMEAR_PX:
             raise StarsmearError(
                 f"grid: {max(self.rates_deg_s):g} deg/s for {max(self.exposures_ms):g} ms smears "
-                f"a star over {smear:.0f} px, more than the detector "
-                f"({sensor.width_px} x {sensor.height_px} px)")
+                f"a star over {smear:.0f} px, more than the {validate.MAX_SMEAR_PX:.0f} px a "
+                "frame may take (its work grows with the square of the smear)")
 
     def _check_scalars(self) -> None:
         """Type and range of every single-valued key (a TOML file can hold anything)."""

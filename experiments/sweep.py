@@ -17,6 +17,7 @@ but the wall-time measurement ``time_100_frames_s``).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -177,21 +178,18 @@ def _sigint_ignored():
 
     Ctrl-C reaches the whole process group; the workers must not die of it with a page of
     tracebacks each: this process catches it and closes the cluster, which stops them.
-    A Ctrl-C in this short window is delivered when it ends.
+    (A Ctrl-C within this short window is lost.)
     """
     import threading
 
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    pending = []
-    old = signal.signal(signal.SIGINT, lambda *a: pending.append(a))
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, old)
-    if pending and callable(old):
-        old(*pending[0])
 
 
 def dask_log_level() -> int:
@@ -216,7 +214,7 @@ def _quiet_dask() -> int:
     return level
 
 
-def _client(workers: int | None, scheduler: str | None):
+def _client(workers: int | None, scheduler: str | None, *, spawned: bool = True):
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError:  # pragma: no cover - a dependency
@@ -230,7 +228,8 @@ def _client(workers: int | None, scheduler: str | None):
                                  f"{str(exc).splitlines()[0]}") from None
         except ValueError as exc:
             raise StarsmearError(f"bad scheduler address {scheduler!r}: {exc}") from None
-    with _sigint_ignored():  # spawned workers (no forkserver) inherit the ignored SIGINT
+    # spawned workers inherit an ignored SIGINT; forked ones have it from the forkserver
+    with _sigint_ignored() if spawned else contextlib.nullcontext():
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                dashboard_address=None, worker_dashboard_address=None,
                                silence_logs=level)
@@ -348,7 +347,7 @@ def _run_on_dask(grid: Grid, gmap: dict, missing: list, pdir: Path, bar: Progres
 
     # the method is read whenever a nanny starts a worker process, also when it restarts a lost one
     with dask.config.set({"distributed.worker.multiprocessing-method": start_method}):
-        client, cluster = _client(workers, scheduler)
+        client, cluster = _client(workers, scheduler, spawned=start_method == "spawn")
         # heaviest first (the longest streaks: rate x exposure), so the last tasks
         # to finish are short ones and the workers stay busy; results do not depend on it
         conds = grid.conditions()
