@@ -34,6 +34,14 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
+    check_pointing(args)
+    finite_float("--mag-limit", args.mag_limit)
+    finite_float("--mag-bright", args.mag_bright)
+    if args.mag_bright > args.mag_limit:
+        raise StarsmearError(f"--mag-bright {args.mag_bright:g} is fainter than --mag-limit "
+                             f"{args.mag_limit:g}: no star can be both")
+    if args.output:
+        check_output(args.output)
     from starsmear.catalog.load import load_catalog
     from starsmear.catalog.stars import julian_year_tt
     from starsmear.core.conventions import DEFAULT_EPOCH
@@ -43,14 +51,6 @@ def run(args) -> int:
     from starsmear.sim.camera import project
     from starsmear.sim.field import stars_in_field
 
-    check_pointing(args)
-    finite_float("--mag-limit", args.mag_limit)
-    finite_float("--mag-bright", args.mag_bright)
-    if args.mag_bright > args.mag_limit:
-        raise StarsmearError(f"--mag-bright {args.mag_bright:g} is fainter than --mag-limit "
-                             f"{args.mag_limit:g}: no star can be both")
-    if args.output:
-        check_output(args.output)
     sensor = load_sensor(args.sensor)
     epoch = args.epoch or DEFAULT_EPOCH
     julian_year_tt(epoch)  # a malformed epoch is refused before the catalog is read

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import re
 import sys
 
 from starsmear.core.errors import Interrupted, StarsmearError
@@ -27,7 +28,22 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def option_names(message: str, parser: argparse.ArgumentParser) -> str:
+    """The library names its parameters in backticks (`chunk_frames`); the command line
+    says the option (--chunk-frames) where the command has one, else the plain name."""
+    options = {o for a in parser._actions for o in a.option_strings}
+
+    def name(m: re.Match) -> str:
+        opt = "--" + m.group(1).replace("_", "-")
+        return opt if opt in options else m.group(1)
+
+    return re.sub(r"`([a-z][a-z0-9_]*)`", name, message)
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser; with ``command``, only that sub-command's options are built (the others
+    keep their name and help), so that a command does not import what the others need
+    (``extract`` lists its methods from the registry, which loads the compiled kernels)."""
     parser = _Parser(prog="starsmear",
                      description="Star-sensor simulator for high-dynamic conditions.")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
@@ -40,13 +56,25 @@ def build_parser() -> argparse.ArgumentParser:
                 continue  # command not built yet
             raise
         p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP)
-        mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
+        if command is None or command == mod.NAME:
+            mod.add_arguments(p)
+        p.set_defaults(_run=mod.run, _parser=p)
     return parser
 
 
+def _command_of(argv: list[str]) -> str | None:
+    """The sub-command named on the command line (the first word that is one), if any."""
+    for a in argv:
+        if a in COMMANDS:
+            return a
+        if not a.startswith("-"):
+            return None
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_command_of(argv))
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
@@ -56,13 +84,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args._run(args) or 0)
     except StarsmearError as exc:
-        sys.stderr.write(f"starsmear: error: {exc}\n")
+        sys.stderr.write(f"starsmear: error: {option_names(str(exc), args._parser)}\n")
         return 2
     except BrokenPipeError:  # e.g. `starsmear catalog ... | head`
         sys.stderr.close()
         return 0
     except Interrupted as exc:
-        sys.stderr.write(f"starsmear: interrupted; {exc}\n")
+        sys.stderr.write(f"starsmear: interrupted; {option_names(str(exc), args._parser)}\n")
         return 130
     except KeyboardInterrupt:
         sys.stderr.write("starsmear: interrupted\n")

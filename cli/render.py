@@ -92,13 +92,6 @@ def _check(args, sensor, rate):
 
 
 def run(args) -> int:
-    from starsmear.catalog.stars import julian_year_tt
-    from starsmear.experiments.progress import Progress
-    from starsmear.sim.attitude import AngularMotion
-    from starsmear.sim.fitsio import write_fits
-    from starsmear.sim.render import render
-    from starsmear.sim.scene import scene_sequence
-
     check_pointing(args)
     exposure_ms = finite_float("--exposure-ms", args.exposure_ms, positive=True,
                                maximum=validate.MAX_EXPOSURE_MS)
@@ -111,6 +104,14 @@ def run(args) -> int:
         raise StarsmearError(f"--frame-interval-ms {interval_ms:g} is shorter than the "
                              f"exposure {exposure_ms:g} ms")
     check_seed(args.seed)
+
+    from starsmear.catalog.stars import julian_year_tt
+    from starsmear.experiments.progress import Progress
+    from starsmear.sim.attitude import AngularMotion
+    from starsmear.sim.fitsio import write_fits
+    from starsmear.sim.render import render
+    from starsmear.sim.scene import scene_sequence
+
     if args.epoch is not None:
         julian_year_tt(args.epoch)  # a malformed epoch is refused before any work
     sensor = load_sensor(args.sensor)

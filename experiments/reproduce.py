@@ -98,10 +98,10 @@ def run_reproduce(out_dir: str | Path, *, frames: int = 100, seed: int = 0,
                   extra_methods: bool = True) -> Path:
     """Run the six tables and write tables.csv, table2-7.md, fig6/7.png and report.md."""
     out = Path(out_dir)
-    validate.whole("frames", frames, minimum=1, maximum=validate.MAX_FRAMES)
-    validate.seed("seed", seed)
+    validate.whole("`frames`", frames, minimum=1, maximum=validate.MAX_FRAMES)
+    validate.seed("`seed`", seed)
     if workers is not None:
-        validate.whole("workers", workers, minimum=1)
+        validate.whole("`workers`", workers, minimum=1)
     for _, grid in _group_grids(load_tables(), frames=frames, seed=seed,
                                 extra_methods=extra_methods):
         check_size(grid)  # every group fits, before the first one runs

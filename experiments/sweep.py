@@ -96,11 +96,11 @@ def _prepare(grid: Grid, results: Path, *, resume: bool, overwrite: bool,
         return pdir, tasks_of(grid, chunk_frames), False
     if not overwrite:
         if results.exists():
-            raise StarsmearError(f"{results} already exists; use --resume to continue it or "
-                                 "--overwrite to start again")
+            raise StarsmearError(f"{results} already exists; use `resume` to continue it or "
+                                 "`overwrite` to start again")
         if pdir.exists():
-            raise StarsmearError(f"an unfinished run of {results} is in {pdir}; use --resume to "
-                                 "continue it or --overwrite to start again")
+            raise StarsmearError(f"an unfinished run of {results} is in {pdir}; use `resume` to "
+                                 "continue it or `overwrite` to start again")
     if pdir.exists():
         if not pdir.is_dir():
             raise StarsmearError(f"{pdir} is in the way (not a folder)")
@@ -133,8 +133,8 @@ def _check_task_count(grid: Grid, chunk_frames: int) -> None:
     n = len(grid.conditions()) * math.ceil(grid.frames / chunk_frames)
     if n > MAX_TASKS:
         raise StarsmearError(f"the sweep would be {n} tasks ({len(grid.conditions())} conditions x "
-                             f"{grid.frames} frames / chunk_frames {chunk_frames}); at most "
-                             f"{MAX_TASKS}: use fewer frames or a larger chunk_frames")
+                             f"{grid.frames} frames / `chunk_frames` {chunk_frames}); at most "
+                             f"{MAX_TASKS}: use fewer frames or a larger `chunk_frames`")
 
 
 _WARM_MODULE = "starsmear.experiments.worker_warmup"
@@ -263,12 +263,12 @@ def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = N
 
     results = Path(results)
     if resume and overwrite:
-        raise StarsmearError("resume and overwrite contradict each other: resume continues "
-                             "the run, overwrite starts it again")
+        raise StarsmearError("`resume` and `overwrite` contradict each other: `resume` "
+                             "continues the run, `overwrite` starts it again")
     check_results_path(results)
     if workers is not None:
-        whole("workers", workers, minimum=1)
-    whole("chunk_frames", chunk_frames, minimum=1)
+        whole("`workers`", workers, minimum=1)
+    whole("`chunk_frames`", chunk_frames, minimum=1)
     check_size(grid, chunk_frames)
     pdir, tasks, created = _prepare(grid, results, resume=resume, overwrite=overwrite,
                                     chunk_frames=chunk_frames)
@@ -282,10 +282,10 @@ def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = N
         if created and not kept:  # nothing to resume: leave nothing behind
             shutil.rmtree(pdir, ignore_errors=True)
         if isinstance(exc, KeyboardInterrupt) and kept:
-            raise Interrupted(f"rerun with --resume to continue ({pdir.name}/ keeps the "
+            raise Interrupted(f"rerun with `resume` to continue ({pdir.name}/ keeps the "
                               "finished tasks)") from None
         if isinstance(exc, LostCluster):
-            raise StarsmearError(f"{exc}" + ("; rerun with --resume to continue" if kept
+            raise StarsmearError(f"{exc}" + ("; rerun with `resume` to continue" if kept
                                              else "")) from None
         raise
     return results

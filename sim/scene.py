@@ -160,7 +160,7 @@ def scene_sequence(ra_rad: float, dec_rad: float, roll_rad: float = 0.0, *, sens
     is ``k * interval_s`` later, its attitude propagated along ``motion``.
     """
     if frames < 1:
-        raise StarsmearError(f"frames must be at least 1, got {frames}")
+        raise StarsmearError(f"`frames` must be at least 1, got {frames}")
     if frames > 1 and (not np.isfinite(interval_s) or interval_s < exposure_s):
         raise StarsmearError("the frame interval must be finite and at least the exposure")
     if catalog is None:
