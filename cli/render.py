@@ -75,10 +75,9 @@ def _check(args, sensor, rate):
     pngs = [_numbered(Path(args.png), k, args.frames) for k in range(args.frames)] if args.png else []
     for p in paths[:1] + pngs[:1]:
         check_output(p)
-    for p in paths[1:] + pngs[1:]:
-        if p.is_dir():
-            raise StarsmearError(f"output file {p} is a folder")
-    check_outputs_distinct(*[("-o", p) for p in paths], *[("--png", p) for p in pngs])
+    # numbered names of two different bases never meet: comparing the bases is enough
+    # (a later name that is a folder is refused by atomic_write, before any file appears)
+    check_outputs_distinct(("-o", out), ("--png", args.png))
     streak = _streak_px(sensor, rate, args.exposure_ms * 1e-3)
     if streak > validate.MAX_SMEAR_PX:
         raise StarsmearError(

@@ -102,6 +102,7 @@ def _tree(d: Path) -> list[str]:
     return sorted(str(p.relative_to(d)) for p in d.rglob("*"))
 
 
+@pytest.mark.slow  # the unreachable scheduler takes its 5 s timeout
 def test_failed_sweep_leaves_nothing_and_does_not_block(tmp_path, run_cli):
     out = tmp_path / "r.csv"
     code, _, err = run_cli("sweep", *S[:-2], "--scheduler", "tcp://127.0.0.1:1", "-o", out)

@@ -68,6 +68,7 @@ def _start_and_kill(args: list, out: Path, *, n_parts: int, group: bool) -> list
     return children
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("workers", [1, 2])
 def test_resume_after_sigkill_matches_uninterrupted(tmp_path, workers):
     """Kill -9 mid-sweep, resume: the same file as an uninterrupted run.  With 2 local
@@ -128,6 +129,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_external_dask_cluster(tmp_path, run_cli):
     port = _free_port()
     addr = f"tcp://127.0.0.1:{port}"
@@ -168,6 +170,7 @@ def test_bad_grids(tmp_path, run_cli, argv, match):
     assert not out.exists() and not (tmp_path / "r.csv.parts").exists()
 
 
+@pytest.mark.slow
 def test_unreachable_scheduler_fails_fast(tmp_path, run_cli):
     t0 = time.monotonic()
     code, _, err = run_cli("sweep", *SMALL, "--scheduler", f"tcp://127.0.0.1:{_free_port()}",
