@@ -105,17 +105,19 @@ def run(args) -> int:
     check_seed(args.seed)
 
     from starsmear.catalog.stars import julian_year_tt
-    from starsmear.experiments.progress import Progress
-    from starsmear.sim.attitude import AngularMotion
-    from starsmear.sim.fitsio import write_fits
-    from starsmear.sim.render import render
-    from starsmear.sim.scene import scene_sequence
 
     if args.epoch is not None:
         julian_year_tt(args.epoch)  # a malformed epoch is refused before any work
     sensor = load_sensor(args.sensor)
     seed = int(np.random.SeedSequence().entropy % 2 ** 31) if args.seed is None else args.seed
     paths, pngs = _check(args, sensor, rate)
+
+    from starsmear.experiments.progress import Progress
+    from starsmear.sim.attitude import AngularMotion
+    from starsmear.sim.fitsio import write_fits
+    from starsmear.sim.render import render
+    from starsmear.sim.scene import scene_sequence
+
     scenes = scene_sequence(np.radians(args.ra), np.radians(args.dec), np.radians(args.roll),
                             sensor=sensor, exposure_s=exposure_ms * 1e-3, frames=args.frames,
                             interval_s=interval_ms * 1e-3,

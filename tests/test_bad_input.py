@@ -175,9 +175,9 @@ CASES: list[tuple[str, list[str], str, dict]] = [
 ]
 
 #: the fast tier's sample: one or more per command and per class of the issue
-FAST = {"cat-mag-contradict", "cat-o-folder", "cat-huge-id", "cat-bad-epoch-meta",
-        "ren-rate-1e308", "ren-long-streak", "ren-png-is-fits", "ren-abbrev", "ext-seed-neg",
-        "ext-window-5000", "ext-truncated", "ext-o-proc", "swp-seed-neg", "swp-frames-1e10",
+FAST = {"cat-mag-contradict", "cat-o-folder", "cat-huge-id", "cat-o-sys",
+        "ren-rate-1e308", "ren-long-streak", "ren-png-is-fits", "ren-abbrev",
+        "ext-window-5000", "ext-truncated", "swp-seed-neg", "swp-frames-1e10",
         "swp-resume-overwrite", "swp-grid-inf", "rep-workers-0", "ben-sections-bogus",
         "ben-repro-neg", "ben-o-nodir"}
 
