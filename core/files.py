@@ -26,7 +26,7 @@ from pathlib import Path
 
 from starsmear.core.errors import StarsmearError
 
-__all__ = ["atomic_write", "write_text", "write_json", "check_output", "check_output_folder",
+__all__ = ["WriteError", "atomic_write", "write_text", "write_json", "check_output", "check_output_folder",
            "check_free_space", "os_error", "new_file_mode"]
 
 _umask_lock = threading.Lock()
@@ -55,25 +55,29 @@ def _folder(path: Path) -> Path:
     return path.parent if str(path.parent) else Path(".")
 
 
-def os_error(exc: OSError, path, *, action: str = "write") -> StarsmearError:
+class WriteError(StarsmearError):
+    """An output could not be written (full disk, permissions, a folder in the way)."""
+
+
+def os_error(exc: OSError, path, *, action: str = "write") -> WriteError:
     """A one-line user error for ``exc`` raised while trying to ``action`` ``path``."""
     path = Path(path)
     code = getattr(exc, "errno", None)
     if code == errno.ENOSPC or code == errno.EDQUOT:
-        return StarsmearError(f"cannot {action} {path}: no space left on the device")
+        return WriteError(f"cannot {action} {path}: no space left on the device")
     if code == errno.EISDIR:
-        return StarsmearError(f"cannot {action} {path}: it is a folder")
+        return WriteError(f"cannot {action} {path}: it is a folder")
     if code in (errno.EACCES, errno.EPERM):
-        return StarsmearError(f"cannot {action} {path}: permission denied")
+        return WriteError(f"cannot {action} {path}: permission denied")
     if code == errno.EROFS:
-        return StarsmearError(f"cannot {action} {path}: read-only file system")
+        return WriteError(f"cannot {action} {path}: read-only file system")
     if code == errno.ENOENT:
         if _folder(path).is_dir():  # e.g. /proc: a folder that takes no new files
-            return StarsmearError(f"cannot {action} {path}: {_folder(path)} takes no new files")
-        return StarsmearError(f"cannot {action} {path}: the folder {_folder(path)} does not exist")
+            return WriteError(f"cannot {action} {path}: {_folder(path)} takes no new files")
+        return WriteError(f"cannot {action} {path}: the folder {_folder(path)} does not exist")
     if code == errno.ENOTDIR:
-        return StarsmearError(f"cannot {action} {path}: a part of the path is not a folder")
-    return StarsmearError(f"cannot {action} {path}: {exc.strerror or exc}")
+        return WriteError(f"cannot {action} {path}: a part of the path is not a folder")
+    return WriteError(f"cannot {action} {path}: {exc.strerror or exc}")
 
 
 def _probe(folder: Path, target: Path) -> None:

@@ -30,7 +30,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from starsmear.core.errors import Interrupted, StarsmearError
-from starsmear.core.files import os_error, write_json
+from starsmear.core.files import WriteError, os_error, write_json
 from starsmear.core.validate import MAX_RECORDS, MAX_TASKS, whole
 from starsmear.experiments.grid import Grid
 from starsmear.experiments.progress import Progress
@@ -284,9 +284,8 @@ def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = N
         if isinstance(exc, KeyboardInterrupt) and kept:
             raise Interrupted(f"rerun with `resume` to continue ({pdir.name}/ keeps the "
                               "finished tasks)") from None
-        if isinstance(exc, LostCluster):
-            raise StarsmearError(f"{exc}" + ("; rerun with `resume` to continue" if kept
-                                             else "")) from None
+        if isinstance(exc, LostCluster | WriteError) and kept:
+            raise StarsmearError(f"{exc}; rerun with `resume` to continue") from None
         raise
     return results
 
