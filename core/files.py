@@ -106,10 +106,21 @@ def check_output(path, *, what: str = "output file") -> Path:
         raise StarsmearError(f"cannot write {path}: the folder {folder} does not exist")
     if not folder.is_dir():
         raise StarsmearError(f"cannot write {path}: {folder} is not a folder")
-    if path.exists() and not (path.is_file() or stat.S_ISCHR(path.stat().st_mode)):
+    if _special(path):  # /dev/null, a named pipe: written in place, never replaced
+        return path
+    if path.exists() and not path.is_file():
         raise StarsmearError(f"{what} {path} exists and is not a regular file")
     _probe(folder, path)
     return path
+
+
+def _special(path: Path) -> bool:
+    """A character device or a named pipe (``-o /dev/null``, ``-o /dev/stdout``)."""
+    try:
+        mode = path.stat().st_mode
+    except OSError:
+        return False
+    return stat.S_ISCHR(mode) or stat.S_ISFIFO(mode)
 
 
 def check_output_folder(path, *, what: str = "output folder") -> Path:
@@ -143,11 +154,18 @@ def atomic_write(path, *, suffix: str = ".tmp"):
     Any exception (or interrupt) in the body removes the temporary file; an
     ``OSError`` (full disk, permissions) becomes a :class:`StarsmearError`
     naming ``path``.  ``suffix`` is the temporary file's ending, for writers
-    that choose the format by it (``.png``, ``.fits``).
+    that choose the format by it (``.png``, ``.fits``).  A character device or a named
+    pipe (``/dev/null``, ``/dev/stdout``) is written in place.
     """
     path = Path(path)
     if path.is_dir():
         raise StarsmearError(f"cannot write {path}: it is a folder")
+    if _special(path):  # a device or pipe is written in place: replacing it would be wrong
+        try:
+            yield path
+        except OSError as exc:
+            raise os_error(exc, path) from None
+        return
     try:
         mode = stat.S_IMODE(path.stat().st_mode) if path.is_file() else new_file_mode()
         fd, tmp = tempfile.mkstemp(dir=_folder(path), prefix=f".{path.name}.", suffix=suffix)

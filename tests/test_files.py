@@ -181,3 +181,11 @@ def test_full_disk(tmp_path, run_cli, hipparcos):
             assert sorted(p.name for p in disk.iterdir()) == ["filler"], argv
     finally:
         subprocess.run(["umount", str(disk)], check=False)
+
+
+def test_devices_are_written_in_place_never_replaced():
+    """`-o /dev/null` (as root, replacing it would break the machine) writes through it."""
+    check_output("/dev/null")
+    with atomic_write("/dev/null") as tmp, open(tmp, "w") as fh:
+        fh.write("discarded\n")
+    assert stat.S_ISCHR(os.stat("/dev/null").st_mode)
