@@ -37,10 +37,10 @@ def check_seed(value, name: str = "--seed") -> int | None:
 
 
 def check_pointing(args) -> None:
-    """--ra, --dec (within [-90, 90]) and --roll: finite numbers."""
-    finite_float("--ra", args.ra)
+    """--ra and --roll within [-360, 360], --dec within [-90, 90] (degrees)."""
+    validate.number("--ra", args.ra, minimum=-360.0, maximum=360.0)
     validate.number("--dec", args.dec, minimum=-90.0, maximum=90.0)
-    finite_float("--roll", args.roll)
+    validate.number("--roll", args.roll, minimum=-360.0, maximum=360.0)
 
 
 def check_outputs_distinct(*pairs: tuple[str, object]) -> None:

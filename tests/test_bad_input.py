@@ -30,6 +30,7 @@ CASES: list[tuple[str, list[str], str, dict]] = [
     ("cat-dec-91", ["catalog", "--ra", "0", "--dec", "91"], "--dec must be at most 90", {}),
     ("cat-ra-nan", ["catalog", "--ra", "nan", "--dec", "0"], "--ra must be a finite", {}),
     ("cat-roll-inf", ["catalog", *P, "--roll", "inf"], "--roll must be a finite", {}),
+    ("cat-ra-1e308", ["catalog", "--ra", "1e308", "--dec", "0"], "--ra must be at most 360", {}),
     ("cat-maglimit-nan", ["catalog", *P, "--mag-limit", "nan"], "--mag-limit", {}),
     ("cat-o-folder", ["catalog", *P, "-o", "d"], "is a folder", {"d/": None}),
     ("cat-o-sys", ["catalog", *P, "-o", "/sys/c.csv"], "/sys/c.csv", {}),
