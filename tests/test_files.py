@@ -49,11 +49,14 @@ def test_modes_follow_the_umask_and_the_replaced_file(tmp_path):
         os.umask(old)
 
 
-def test_cli_outputs_honour_the_umask(tmp_path):
+def test_cli_outputs_honour_the_umask(tmp_path, run_cli):
     out = tmp_path / "c.csv"
-    r = subprocess.run([sys.executable, "-m", "starsmear", "catalog", *map(str, P), "-o", str(out)],
-                       capture_output=True, text=True, preexec_fn=lambda: os.umask(0o022))
-    assert r.returncode == 0, r.stderr
+    old = os.umask(0o022)
+    try:
+        code, _, err = run_cli("catalog", *P, "-o", out)
+    finally:
+        os.umask(old)
+    assert code == 0, err
     assert stat.S_IMODE(out.stat().st_mode) == 0o644
 
 
