@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import sys
+
 NAME = "bench"
 HELP = ("benchmark render, templates, extraction and full-frame detection against peers "
         "(naive numpy, GalSim, SEP), every method's error against the Cramér-Rao bound, and "
         "(opt-in) sweep scaling and the calibration scan; prints and writes a Markdown table")
-
 
 def add_arguments(p) -> None:
     from starsmear.experiments.bench import DEFAULT_SECTIONS, SECTIONS
@@ -54,14 +55,23 @@ def _list(text: str, kind=float) -> tuple:
 
 
 def run(args) -> int:
+    from starsmear.core import validate
+    from starsmear.core.files import atomic_write, check_output
     from starsmear.experiments.bench import (
         DEFAULT_SECTIONS,
         BenchOptions,
+        check_sections,
         run_sections,
         to_markdown,
     )
 
-    sections = tuple(args.sections.split(",")) if args.sections else DEFAULT_SECTIONS
+    sections = (DEFAULT_SECTIONS if args.sections is None
+                else check_sections(args.sections.split(",")))
+    validate.seed("--seed", args.seed)
+    if args.reproduce_frames is not None:
+        validate.whole("--reproduce-frames", args.reproduce_frames, minimum=1,
+                       maximum=validate.MAX_FRAMES)
+    check_output(args.output)
     opts = BenchOptions(
         quick=args.quick, seed=args.seed, reproduce_frames=args.reproduce_frames,
         render_window_px=args.render_window_px, sweep_frames=_list(args.sweep_frames, int),
@@ -70,7 +80,7 @@ def run(args) -> int:
         calibrate_frames=args.calibrate_frames, calibrate_q_e=_list(args.calibrate_q),
         calibrate_ppm=_list(args.calibrate_ppm), calibrate_workers=args.calibrate_workers)
     text = to_markdown(run_sections(sections, opts), opts)
-    with open(args.output, "w") as fh:
-        fh.write(text)
-    print(text, end="")
+    with atomic_write(args.output) as tmp:
+        tmp.write_text(text)
+    sys.stdout.write(text)
     return 0

@@ -32,7 +32,7 @@ def test_sections_are_checked_and_ordered():
     assert check_sections(["extract", "render"]) == ("render", "extract")
     assert set(DEFAULT_SECTIONS) <= set(SECTIONS)
     assert "sweep" not in DEFAULT_SECTIONS and "calibrate" not in DEFAULT_SECTIONS
-    with pytest.raises(StarsmearError, match="unknown bench section"):
+    with pytest.raises(StarsmearError, match="unknown section"):
         check_sections(["render", "nope"])
 
 
@@ -98,7 +98,7 @@ def test_cli_bench_prints_and_writes(tmp_path, run_cli):
     assert code == 0, err
     assert "quadrature / closed form" in stdout and out.read_text() == stdout
     code, _, err = run_cli("bench", "--sections", "nope", "-o", out)
-    assert code == 2 and "unknown bench section" in err
+    assert code == 2 and "unknown section" in err
 
 
 def test_calibration_scan_returns_its_rows():

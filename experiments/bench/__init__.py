@@ -66,9 +66,9 @@ def check_sections(sections: Sequence[str]) -> tuple[str, ...]:
     names = [s.strip() for s in sections if s.strip()]
     unknown = [s for s in names if s not in SECTIONS]
     if unknown or not names:
-        raise StarsmearError(f"unknown bench section(s) {', '.join(map(repr, unknown))}; "
+        raise StarsmearError(f"unknown section(s) {', '.join(map(repr, unknown))}; "
                              f"choose from {','.join(SECTIONS)}" if unknown else
-                             f"no bench section given; choose from {','.join(SECTIONS)}")
+                             f"unknown section(s): none given; choose from {','.join(SECTIONS)}")
     return tuple(s for s in SECTIONS if s in names)
 
 
