@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from starsmear.catalog.photometry import v_from_hp
-from starsmear.catalog.stars import StarTable
-from starsmear.core.errors import StarsmearError
-from starsmear.core.files import atomic_write
+from ..core.errors import StarsmearError
+from ..core.files import atomic_write
+from .photometry import v_from_hp
+from .stars import StarTable
 
 __all__ = ["load_hipparcos", "hipparcos_path", "cache_dir", "parse_hip2"]
 

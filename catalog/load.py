@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from starsmear.catalog.stars import StarTable
+from .stars import StarTable
 
 __all__ = ["load_catalog"]
 
@@ -12,14 +12,14 @@ __all__ = ["load_catalog"]
 def load_catalog(path: str | Path | None = None) -> StarTable:
     """Hipparcos-2 when ``path`` is None; a ``hip2.dat`` by that name; else a user CSV/ECSV."""
     if path is None:
-        from starsmear.catalog.hipparcos import load_hipparcos
+        from .hipparcos import load_hipparcos
 
         return load_hipparcos()
     path = Path(path)
     if path.name.startswith("hip2") and path.suffix == ".dat":
-        from starsmear.catalog.hipparcos import load_hipparcos
+        from .hipparcos import load_hipparcos
 
         return load_hipparcos(path)
-    from starsmear.catalog.user import read_user_catalog
+    from .user import read_user_catalog
 
     return read_user_catalog(path)

@@ -9,10 +9,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from starsmear.catalog.photometry import teff_from_bv
-from starsmear.core.conventions import DEFAULT_EPOCH
-from starsmear.core.errors import StarsmearError
-from starsmear.core.units import radec_to_unit
+from ..core.conventions import DEFAULT_EPOCH
+from ..core.errors import StarsmearError
+from ..core.units import radec_to_unit
+from .photometry import teff_from_bv
 
 if TYPE_CHECKING:
     from astropy.time import Time

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from starsmear.catalog.stars import StarTable
-from starsmear.core.errors import StarsmearError
+from ..core.errors import StarsmearError
+from .stars import StarTable
 
 __all__ = ["read_user_catalog"]
 

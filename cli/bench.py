@@ -10,7 +10,7 @@ HELP = ("benchmark render, templates, extraction and full-frame detection agains
         "(opt-in) sweep scaling and the calibration scan; prints and writes a Markdown table")
 
 def add_arguments(p) -> None:
-    from starsmear.experiments.bench import DEFAULT_SECTIONS, SECTIONS
+    from ..experiments.bench import DEFAULT_SECTIONS, SECTIONS
 
     p.add_argument("--quick", action="store_true", help="a reduced run of about a minute")
     p.add_argument("-o", "--output", default="bench.md", metavar="FILE",
@@ -46,7 +46,7 @@ def add_arguments(p) -> None:
 
 
 def _list(text: str, kind=float) -> tuple:
-    from starsmear.core.errors import StarsmearError
+    from ..core.errors import StarsmearError
 
     try:
         return tuple(kind(v) for v in text.split(",") if v.strip())
@@ -55,9 +55,9 @@ def _list(text: str, kind=float) -> tuple:
 
 
 def run(args) -> int:
-    from starsmear.core import validate
-    from starsmear.core.files import atomic_write, check_output
-    from starsmear.experiments.bench import (
+    from ..core import validate
+    from ..core.files import atomic_write, check_output
+    from ..experiments.bench import (
         DEFAULT_SECTIONS,
         BenchOptions,
         check_sections,

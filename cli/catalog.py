@@ -7,15 +7,15 @@ import sys
 
 import numpy as np
 
-from starsmear.cli.common import (
+from ..core.conventions import DEFAULT_GUIDE_MAG_RANGE
+from ..core.errors import StarsmearError
+from .common import (
     add_pointing_arguments,
     check_output,
     check_pointing,
     finite_float,
     load_sensor,
 )
-from starsmear.core.conventions import DEFAULT_GUIDE_MAG_RANGE
-from starsmear.core.errors import StarsmearError
 
 NAME = "catalog"
 HELP = "list the guide stars on the detector for a pointing (CSV: hip, ra_deg, dec_deg, vmag, x, y)"
@@ -44,14 +44,14 @@ def run(args) -> int:
                              f"{args.mag_limit:g}: no star can be both")
     if args.output:
         check_output(args.output)
-    from starsmear.catalog.load import load_catalog
-    from starsmear.catalog.stars import julian_year_tt
-    from starsmear.core.conventions import DEFAULT_EPOCH
-    from starsmear.core.files import atomic_write
-    from starsmear.core.units import unit_to_radec
-    from starsmear.sim.attitude import attitude_from_radec_roll
-    from starsmear.sim.camera import project
-    from starsmear.sim.field import stars_in_field
+    from ..catalog.load import load_catalog
+    from ..catalog.stars import julian_year_tt
+    from ..core.conventions import DEFAULT_EPOCH
+    from ..core.files import atomic_write
+    from ..core.units import unit_to_radec
+    from ..sim.attitude import attitude_from_radec_roll
+    from ..sim.camera import project
+    from ..sim.field import stars_in_field
 
     sensor = load_sensor(args.sensor)
     epoch = args.epoch or DEFAULT_EPOCH

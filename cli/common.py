@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from starsmear.core import validate
-from starsmear.core.errors import StarsmearError
-from starsmear.core.files import check_output
+from ..core import validate
+from ..core.errors import StarsmearError
+from ..core.files import check_output
 
 __all__ = ["parse_rate", "finite_float", "check_seed", "check_pointing", "load_sensor",
            "add_pointing_arguments", "check_outputs_distinct"]
@@ -58,7 +58,7 @@ def check_outputs_distinct(*pairs: tuple[str, object]) -> None:
 
 
 def load_sensor(path: str | None):
-    from starsmear.sim.sensor import Sensor
+    from ..sim.sensor import Sensor
 
     return Sensor() if path is None else Sensor.from_toml(path)
 

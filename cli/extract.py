@@ -10,7 +10,7 @@ NAME = "extract"
 
 
 def _help() -> str:
-    from starsmear.extract.registry import METHODS
+    from ..extract.registry import METHODS
 
     return ("extract star centroids in the tracking windows (one per guide star) of a FITS "
             f"frame; methods: {', '.join(METHODS)}")
@@ -20,7 +20,7 @@ HELP = "extract star centroids in the tracking windows of a FITS frame (one row 
 
 
 def add_arguments(p) -> None:
-    from starsmear.extract.registry import METHODS
+    from ..extract.registry import METHODS
 
     p.description = _help()
     p.add_argument("frame", metavar="FRAME.fits", help="a frame written by `starsmear render`")
@@ -43,14 +43,14 @@ COLUMNS = ["hip", "x", "y", "ok", "window_opened", "x_true", "y_true", "window_x
 
 
 def run(args) -> int:
-    from starsmear.cli.common import check_output, check_seed, finite_float
-    from starsmear.core import validate
-    from starsmear.core.errors import StarsmearError
-    from starsmear.core.files import atomic_write
-    from starsmear.extract.tracking import TrackingConfig
-    from starsmear.pipeline import stages as st
-    from starsmear.pipeline.frame import FrameData
-    from starsmear.sim.fitsio import read_frame
+    from ..core import validate
+    from ..core.errors import StarsmearError
+    from ..core.files import atomic_write
+    from ..extract.tracking import TrackingConfig
+    from ..pipeline import stages as st
+    from ..pipeline.frame import FrameData
+    from ..sim.fitsio import read_frame
+    from .common import check_output, check_seed, finite_float
 
     finite_float("--frame-interval-ms", args.frame_interval_ms, positive=True,
                  maximum=validate.MAX_INTERVAL_MS)

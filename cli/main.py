@@ -13,7 +13,7 @@ import logging
 import re
 import sys
 
-from starsmear.core.errors import Interrupted, StarsmearError
+from ..core.errors import Interrupted, StarsmearError
 
 COMMANDS = ("catalog", "render", "extract", "reproduce", "sweep", "plot", "bench")
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from starsmear.core.errors import StarsmearError
+from ..core.errors import StarsmearError
 
 NAME = "plot"
 HELP = "plot a sweep's results: error and extraction rate vs rate, and a rate x exposure heat map"
@@ -17,9 +17,9 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from starsmear.cli.common import check_output
-    from starsmear.experiments.plots import plot_sweep
-    from starsmear.experiments.results_io import read_rows
+    from ..experiments.plots import plot_sweep
+    from ..experiments.results_io import read_rows
+    from .common import check_output
 
     out = Path(args.output) if args.output else Path(args.results).with_suffix(".png")
     if out.suffix.lower() != ".png":

@@ -8,7 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from starsmear.cli.common import (
+from ..core import validate
+from ..core.errors import StarsmearError
+from ..core.files import atomic_write, check_free_space
+from .common import (
     add_pointing_arguments,
     check_output,
     check_outputs_distinct,
@@ -18,9 +21,6 @@ from starsmear.cli.common import (
     load_sensor,
     parse_rate,
 )
-from starsmear.core import validate
-from starsmear.core.errors import StarsmearError
-from starsmear.core.files import atomic_write, check_free_space
 
 NAME = "render"
 HELP = "render a star-sensor frame (FITS with WCS and a TRUTH table; optional PNG preview)"
@@ -104,7 +104,7 @@ def run(args) -> int:
                              f"exposure {exposure_ms:g} ms")
     check_seed(args.seed)
 
-    from starsmear.catalog.stars import julian_year_tt
+    from ..catalog.stars import julian_year_tt
 
     if args.epoch is not None:
         julian_year_tt(args.epoch)  # a malformed epoch is refused before any work
@@ -112,11 +112,11 @@ def run(args) -> int:
     seed = int(np.random.SeedSequence().entropy % 2 ** 31) if args.seed is None else args.seed
     paths, pngs = _check(args, sensor, rate)
 
-    from starsmear.experiments.progress import Progress
-    from starsmear.sim.attitude import AngularMotion
-    from starsmear.sim.fitsio import write_fits
-    from starsmear.sim.render import render
-    from starsmear.sim.scene import scene_sequence
+    from ..experiments.progress import Progress
+    from ..sim.attitude import AngularMotion
+    from ..sim.fitsio import write_fits
+    from ..sim.render import render
+    from ..sim.scene import scene_sequence
 
     scenes = scene_sequence(np.radians(args.ra), np.radians(args.dec), np.radians(args.roll),
                             sensor=sensor, exposure_s=exposure_ms * 1e-3, frames=args.frames,
@@ -133,7 +133,7 @@ def run(args) -> int:
             tmp = stack.enter_context(atomic_write(paths[k], suffix=".fits"))
             write_fits(frame, tmp)
             if pngs:
-                from starsmear.sim.preview import write_png
+                from ..sim.preview import write_png
                 tmp_png = stack.enter_context(atomic_write(pngs[k], suffix=".png"))
                 write_png(frame, tmp_png)
             log.info("wrote %s (%d stars, %d guide)", paths[k], len(frame.truth),

@@ -20,9 +20,9 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from starsmear.core import validate
-    from starsmear.core.files import check_output_folder
-    from starsmear.experiments.reproduce import run_reproduce
+    from ..core import validate
+    from ..core.files import check_output_folder
+    from ..experiments.reproduce import run_reproduce
 
     validate.whole("--frames", args.frames, minimum=1, maximum=validate.MAX_FRAMES)
     validate.seed("--seed", args.seed)

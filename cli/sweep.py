@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from starsmear.core.errors import StarsmearError
+from ..core.errors import StarsmearError
 
 NAME = "sweep"
 HELP = ("run a grid of angular rates x exposures x methods (one row per cell), "
@@ -12,7 +12,7 @@ HELP = ("run a grid of angular rates x exposures x methods (one row per cell), "
 
 
 def _floats(name):
-    from starsmear.core.validate import numbers_list
+    from ..core.validate import numbers_list
 
     return lambda text: numbers_list(name, text)
 
@@ -41,8 +41,8 @@ def add_arguments(p) -> None:
 
 
 def build_grid(args):
-    from starsmear.core.tomlfile import read_toml
-    from starsmear.experiments.grid import Grid
+    from ..core.tomlfile import read_toml
+    from ..experiments.grid import Grid
 
     data: dict = {}
     if args.grid:
@@ -64,7 +64,7 @@ def build_grid(args):
     if args.seed is not None:
         data["seed"] = args.seed
     if args.sensor:
-        from starsmear.sim.sensor import Sensor
+        from ..sim.sensor import Sensor
 
         Sensor.from_toml(args.sensor)  # validate, with the sensor file's messages
         s = read_toml(args.sensor, kind="sensor")
@@ -78,7 +78,7 @@ def build_grid(args):
 
 def _check_options(args) -> None:
     """The sweep's own options, with their names, before the grid or any file."""
-    from starsmear.core import validate
+    from ..core import validate
 
     if args.resume and args.overwrite:
         raise StarsmearError("--resume and --overwrite contradict each other: --resume "
@@ -93,8 +93,8 @@ def _check_options(args) -> None:
 
 
 def run(args) -> int:
-    from starsmear.experiments.results_io import check_results_path
-    from starsmear.experiments.sweep import run_sweep
+    from ..experiments.results_io import check_results_path
+    from ..experiments.sweep import run_sweep
 
     _check_options(args)
     grid = build_grid(args)

@@ -24,7 +24,7 @@ import threading
 from contextlib import contextmanager
 from pathlib import Path
 
-from starsmear.core.errors import StarsmearError
+from .errors import StarsmearError
 
 __all__ = ["WriteError", "atomic_write", "write_text", "write_json", "check_output", "check_output_folder",
            "check_free_space", "os_error", "new_file_mode"]

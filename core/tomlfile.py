@@ -5,7 +5,7 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
-from starsmear.core.errors import StarsmearError
+from .errors import StarsmearError
 
 __all__ = ["read_toml"]
 

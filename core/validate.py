@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import numbers
 
-from starsmear.core.errors import StarsmearError
+from .errors import StarsmearError
 
 __all__ = ["number", "whole", "seed", "numbers_list", "MAX_SEED", "MAX_FRAMES",
            "MAX_RATE_DEG_S", "MAX_EXPOSURE_MS", "MAX_INTERVAL_MS", "MAX_TASKS",

@@ -35,10 +35,10 @@ ADC_LEVELS = 4096  # 12 bits: the gain is Q / 4096 e-/DN
 
 
 def _cell(q: float, ppm: float, frames: int, workers: int) -> dict:
-    from starsmear.experiments.grid import Grid
-    from starsmear.experiments.reproduce import load_tables
-    from starsmear.experiments.results_io import read_rows
-    from starsmear.experiments.sweep import run_sweep
+    from .grid import Grid
+    from .reproduce import load_tables
+    from .results_io import read_rows
+    from .sweep import run_sweep
 
     t5 = load_tables()[5]
     grid = Grid(rates_deg_s=(3.1,), exposures_ms=(50.0,), methods=("simple",), frames=frames,

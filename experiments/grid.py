@@ -38,9 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
-from starsmear.core import validate
-from starsmear.core.conventions import DEFAULT_GUIDE_MAG_RANGE
-from starsmear.core.errors import StarsmearError
+from ..core import validate
+from ..core.conventions import DEFAULT_GUIDE_MAG_RANGE
+from ..core.errors import StarsmearError
 
 __all__ = ["Grid", "Condition", "load_grid", "condition_seed"]
 
@@ -118,7 +118,7 @@ class Grid:
         object.__setattr__(self, "paper_exposures_ms", tuple(self.paper_exposures_ms))
         if self.paper_exposures_ms and len(self.paper_exposures_ms) != len(self.exposures_ms):
             raise StarsmearError("grid: paper_exposures_ms must match exposures_ms")
-        from starsmear.extract.registry import METHODS
+        from ..extract.registry import METHODS
 
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown:
@@ -126,7 +126,7 @@ class Grid:
         for name in ("sensor", "tracking"):
             if not isinstance(getattr(self, name), dict):
                 raise StarsmearError(f"grid: {name} must be a table, got {getattr(self, name)!r}")
-        from starsmear.sim.sensor import Sensor
+        from ..sim.sensor import Sensor
 
         sensor = Sensor.from_mapping(self.sensor)  # validate now, with a clear message
         # the work of a frame grows with the square of the smear (core.validate.MAX_SMEAR_PX)
@@ -163,7 +163,7 @@ class Grid:
                                                  self.rate_axis_deg)]
 
     def make_sensor(self):
-        from starsmear.sim.sensor import Sensor
+        from ..sim.sensor import Sensor
 
         return Sensor.from_mapping(self.sensor)
 
@@ -193,7 +193,7 @@ class Grid:
 
 def load_grid(path: str | Path, **overrides) -> Grid:
     """Read a grid TOML file; ``overrides`` (not None) replace its keys."""
-    from starsmear.core.tomlfile import read_toml
+    from ..core.tomlfile import read_toml
 
     data = read_toml(path, kind="grid")
     data.update({k: v for k, v in overrides.items() if v is not None})

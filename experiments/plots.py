@@ -7,14 +7,14 @@ from pathlib import Path
 
 import numpy as np
 
-from starsmear.core.errors import StarsmearError
+from ..core.errors import StarsmearError
 
 __all__ = ["plot_sweep", "plot_frame_errors"]
 
 
 def _save(fig, out: Path) -> None:
     """Save a PNG atomically (core.files: no partial file, the umask's mode) and close it."""
-    from starsmear.core.files import atomic_write
+    from ..core.files import atomic_write
 
     plt = _pyplot()
     try:

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from starsmear.core.files import write_text
-from starsmear.pipeline.scoring import METRICS
+from ..core.files import write_text
+from ..pipeline.scoring import METRICS
 
 __all__ = ["write_table_md", "write_report"]
 

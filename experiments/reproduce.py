@@ -19,12 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from starsmear.core import validate
-from starsmear.core.files import check_output_folder, os_error
-from starsmear.experiments.grid import Grid
-from starsmear.experiments.results_io import write_rows
-from starsmear.experiments.runner import summary_rows
-from starsmear.experiments.sweep import check_size, parts_dir, read_records, run_sweep
+from ..core import validate
+from ..core.files import check_output_folder, os_error
+from .grid import Grid
+from .results_io import write_rows
+from .runner import summary_rows
+from .sweep import check_size, parts_dir, read_records, run_sweep
 
 __all__ = ["run_reproduce", "load_tables", "paper_rows", "PAPER_COLUMNS", "EXTRA_METHODS"]
 
@@ -161,8 +161,8 @@ def _reproduce(out: Path, *, frames: int, seed: int, workers: int | None, resume
     ours = [all_rows[(p["table"], f"{p['angular_rate_deg_s']:g}/{p['exposure_ms']:g}")]
             for p in paper]
     write_rows(ours, PAPER_COLUMNS, out / "tables.csv")
-    from starsmear.experiments.plots import plot_frame_errors
-    from starsmear.experiments.report import write_report, write_table_md
+    from .plots import plot_frame_errors
+    from .report import write_report, write_table_md
 
     for t in range(2, 8):
         write_table_md(t, [r for r in ours if r["table"] == t], tables[t], out / f"table{t}.md")

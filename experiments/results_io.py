@@ -7,8 +7,8 @@ import math
 import os
 from pathlib import Path
 
-from starsmear.core.errors import StarsmearError
-from starsmear.core.files import atomic_write
+from ..core.errors import StarsmearError
+from ..core.files import atomic_write
 
 __all__ = ["write_rows", "read_rows", "format_value", "check_results_path"]
 
@@ -31,7 +31,7 @@ def format_value(v) -> str:
 def check_results_path(path) -> Path:
     """Refuse a results path that cannot be written, before any work: the suffix, Parquet
     without pyarrow, a folder in the way, a missing or unwritable folder."""
-    from starsmear.core.files import check_output
+    from ..core.files import check_output
 
     path = Path(path)
     if path.suffix.lower() not in (".csv", ".parquet"):

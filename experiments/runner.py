@@ -34,12 +34,12 @@ from functools import lru_cache
 
 import numpy as np
 
-from starsmear.core.conventions import DEFAULT_EPOCH, DEFAULT_GUIDE_MAG_RANGE
-from starsmear.core.units import RAD_TO_ARCSEC
-from starsmear.experiments.grid import Condition, Grid, condition_seed
-from starsmear.pipeline.frame import FrameData
-from starsmear.pipeline.scoring import SUMMARY_COLUMNS, FrameScore, summarise
-from starsmear.pipeline.stages import Pipeline
+from ..core.conventions import DEFAULT_EPOCH, DEFAULT_GUIDE_MAG_RANGE
+from ..core.units import RAD_TO_ARCSEC
+from ..pipeline.frame import FrameData
+from ..pipeline.scoring import SUMMARY_COLUMNS, FrameScore, summarise
+from ..pipeline.stages import Pipeline
+from .grid import Condition, Grid, condition_seed
 
 __all__ = ["run_chunk", "frame_input", "grid_pipeline", "write_results", "RESULT_COLUMNS",
            "start_pointing"]
@@ -76,7 +76,7 @@ def _tune_allocator() -> bool:
 
 @lru_cache(maxsize=2)
 def _catalog():
-    from starsmear.catalog.load import load_catalog
+    from ..catalog.load import load_catalog
 
     return load_catalog()
 
@@ -89,7 +89,7 @@ def start_pointing(seed: int) -> tuple[float, float, float]:
 
 
 def _tracking_config(grid: Grid):
-    from starsmear.extract.tracking import TrackingConfig
+    from ..extract.tracking import TrackingConfig
 
     kw = dict(grid.tracking)
     if grid.window_px:
@@ -97,17 +97,17 @@ def _tracking_config(grid: Grid):
     try:
         return TrackingConfig(**kw)
     except TypeError as exc:
-        from starsmear.core.errors import StarsmearError
+        from ..core.errors import StarsmearError
 
         raise StarsmearError(f"grid [tracking]: {exc}") from None
 
 
 def frame_input(grid: Grid, cond: Condition, k: int, *, sensor=None, catalog=None) -> FrameData:
     """Frame ``k`` of ``cond``: its scene (attitude, motion, stars, epoch) and randomness."""
-    from starsmear.catalog.stars import DEFAULT_EPOCH_JYEAR_TT, JULIAN_YEAR_S
-    from starsmear.sim.attitude import AngularMotion, attitude_from_radec_roll, propagate
-    from starsmear.sim.field import stars_in_field
-    from starsmear.sim.scene import Scene
+    from ..catalog.stars import DEFAULT_EPOCH_JYEAR_TT, JULIAN_YEAR_S
+    from ..sim.attitude import AngularMotion, attitude_from_radec_roll, propagate
+    from ..sim.field import stars_in_field
+    from ..sim.scene import Scene
 
     sensor = sensor or grid.make_sensor()
     catalog = catalog if catalog is not None else _catalog()
@@ -140,7 +140,7 @@ def _scoring_sensor(grid: Grid, sensor):
 
 def grid_pipeline(grid: Grid, sensor=None) -> Pipeline:
     """The stages a grid runs on every frame: guide -> track -> render_windows -> extract -> score."""
-    from starsmear.pipeline import stages as st
+    from ..pipeline import stages as st
 
     sensor = sensor or grid.make_sensor()
     return st.Pipeline([st.GuideSelection(max_tracked=grid.max_tracked),
@@ -178,6 +178,6 @@ def summary_rows(grid: Grid, records: list[dict]) -> list[dict]:
 
 
 def write_results(grid: Grid, records: list[dict], path) -> None:
-    from starsmear.experiments.results_io import write_rows
+    from .results_io import write_rows
 
     write_rows(summary_rows(grid, records), RESULT_COLUMNS, path)

@@ -29,11 +29,11 @@ from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 
-from starsmear.core.errors import Interrupted, StarsmearError
-from starsmear.core.files import WriteError, os_error, write_json
-from starsmear.core.validate import MAX_RECORDS, MAX_TASKS, whole
-from starsmear.experiments.grid import Grid
-from starsmear.experiments.progress import Progress
+from ..core.errors import Interrupted, StarsmearError
+from ..core.files import WriteError, os_error, write_json
+from ..core.validate import MAX_RECORDS, MAX_TASKS, whole
+from .grid import Grid
+from .progress import Progress
 
 __all__ = ["run_sweep", "read_records", "parts_dir", "tasks_of", "check_size"]
 
@@ -259,7 +259,7 @@ def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = N
         Fork the local workers from a warm forkserver (:func:`start_warm_forkserver`);
         False spawns them as Dask does by default (benchmarks of what that costs).
     """
-    from starsmear.experiments.results_io import check_results_path
+    from .results_io import check_results_path
 
     results = Path(results)
     if resume and overwrite:
@@ -295,7 +295,7 @@ class LostCluster(StarsmearError):
 
 
 def write_results_file(grid: Grid, results: Path) -> None:
-    from starsmear.experiments.runner import write_results
+    from .runner import write_results
 
     write_results(grid, read_records(results), results)
 
@@ -317,7 +317,7 @@ def _run_tasks(grid: Grid, results: Path, pdir: Path, tasks: list, *, workers, s
     start_method = "spawn"
     if missing and warm_workers and not in_process and scheduler is None and start_warm_forkserver():
         start_method = "forkserver"
-    from starsmear.experiments.runner import run_chunk
+    from .runner import run_chunk
 
     gmap = asdict(grid)
     bar = Progress(len(tasks), label, done=len(tasks) - len(missing),
@@ -342,7 +342,7 @@ def _run_on_dask(grid: Grid, gmap: dict, missing: list, pdir: Path, bar: Progres
     import dask
     from dask.distributed import as_completed
 
-    from starsmear.experiments.runner import run_chunk
+    from .runner import run_chunk
 
     # the method is read whenever a nanny starts a worker process, also when it restarts a lost one
     with dask.config.set({"distributed.worker.multiprocessing-method": start_method}):

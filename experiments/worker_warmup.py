@@ -29,9 +29,9 @@ def warm_up() -> bool:
     try:
         import distributed  # noqa: F401  (what a worker process imports first)
 
-        from starsmear.experiments.grid import Grid
-        from starsmear.experiments.runner import run_chunk
-        from starsmear.extract.registry import METHODS
+        from ..extract.registry import METHODS
+        from .grid import Grid
+        from .runner import run_chunk
 
         grid = Grid(rates_deg_s=(3.0,), exposures_ms=(50.0,), methods=tuple(METHODS), frames=1)
         run_chunk(asdict(grid), 0, 0, 1)

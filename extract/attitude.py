@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from starsmear.core.units import RAD_TO_ARCSEC
+from ..core.units import RAD_TO_ARCSEC
 
 __all__ = ["solve_wahba", "attitude_error_arcsec"]
 

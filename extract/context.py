@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from starsmear.core.errors import StarsmearError
-from starsmear.sim.sensor import Sensor
+from ..core.errors import StarsmearError
+from ..sim.sensor import Sensor
 
 __all__ = ["FrameContext", "boresight_blur_px"]
 

@@ -37,15 +37,15 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from starsmear.core.errors import StarsmearError
-from starsmear.extract.context import FrameContext, boresight_blur_px
-from starsmear.extract.detections import (
+from ..core.errors import StarsmearError
+from .context import FrameContext, boresight_blur_px
+from .detections import (
     FLAG_EDGE,
     FLAG_REJECTED,
     FLAG_SATURATED,
     start_batch,
 )
-from starsmear.extract.template import complex_template, simple_template, static_template
+from .template import complex_template, simple_template, static_template
 
 __all__ = ["CorrelationConfig", "SimpleTemplateExtractor", "ComplexTemplateExtractor",
            "match_template_batch"]

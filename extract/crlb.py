@@ -43,10 +43,10 @@ import math
 
 import numpy as np
 
-from starsmear.core.errors import StarsmearError
-from starsmear.extract.model import smeared_model
-from starsmear.sim.noise import pixel_variance
-from starsmear.sim.sensor import Sensor
+from ..core.errors import StarsmearError
+from ..sim.noise import pixel_variance
+from ..sim.sensor import Sensor
+from .model import smeared_model
 
 __all__ = ["CRLB_DTYPE", "pixelated_streak", "fisher_information", "position_crlb",
            "crlb_for_truth", "along_across"]

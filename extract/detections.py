@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from starsmear.core.errors import StarsmearError
+from ..core.errors import StarsmearError
 
 __all__ = ["start_batch",
     "DETECTION_DTYPE",

@@ -96,12 +96,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.special import erf
 
-from starsmear.core.errors import StarsmearError
-from starsmear.extract import _coarse_kernels as _coarse
-from starsmear.extract import _patch_kernels as _patch
-from starsmear.extract.context import FrameContext
-from starsmear.extract.detections import FLAG_EDGE, FLAG_SATURATED, empty_detections
-from starsmear.sim.psf import trail_density
+from ..core.errors import StarsmearError
+from ..sim.psf import trail_density
+from . import _coarse_kernels as _coarse
+from . import _patch_kernels as _patch
+from .context import FrameContext
+from .detections import FLAG_EDGE, FLAG_SATURATED, empty_detections
 
 __all__ = ["FullFrameConfig", "LineFilter", "detect_streaks", "line_filter_tables",
            "streak_kernel"]

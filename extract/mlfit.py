@@ -30,12 +30,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from starsmear.core.errors import StarsmearError
-from starsmear.extract.context import FrameContext
-from starsmear.extract.detections import FLAG_FIT_FAILED, empty_detections
-from starsmear.extract.model import smeared_model
-from starsmear.extract.streak import StreakConfig, StreakExtractor
-from starsmear.sim.noise import pixel_variance
+from ..core.errors import StarsmearError
+from ..sim.noise import pixel_variance
+from .context import FrameContext
+from .detections import FLAG_FIT_FAILED, empty_detections
+from .model import smeared_model
+from .streak import StreakConfig, StreakExtractor
 
 __all__ = ["MLFitConfig", "MLFitExtractor"]
 

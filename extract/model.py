@@ -15,8 +15,8 @@ import math
 
 import numpy as np
 
-from starsmear.core.errors import StarsmearError
-from starsmear.sim.psf import pixel_gaussian_rows
+from ..core.errors import StarsmearError
+from ..sim.psf import pixel_gaussian_rows
 
 __all__ = ["smeared_model"]
 

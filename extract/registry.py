@@ -2,7 +2,7 @@
 
 The CLI, the experiments and the benchmarks all obtain methods here::
 
-    from starsmear.extract.registry import get_method, METHODS
+    from .registry import get_method, METHODS
     method = get_method("simple", offset_dn=4)
     det = method.extract(windows, origins, ctx)
 
@@ -29,7 +29,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from starsmear.core.errors import StarsmearError
+from ..core.errors import StarsmearError
 
 __all__ = ["Extractor", "METHODS", "get_method", "register", "method_names"]
 

@@ -31,16 +31,16 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from starsmear.core.errors import StarsmearError
-from starsmear.extract.context import FrameContext
-from starsmear.extract.detections import (
+from ..core.errors import StarsmearError
+from ..sim.psf import trail_density
+from .context import FrameContext
+from .detections import (
     FLAG_EDGE,
     FLAG_REJECTED,
     FLAG_SATURATED,
     start_batch,
 )
-from starsmear.extract.traditional import robust_background
-from starsmear.sim.psf import trail_density
+from .traditional import robust_background
 
 __all__ = ["StreakConfig", "StreakExtractor", "full_template"]
 

@@ -32,9 +32,9 @@ import math
 
 import numpy as np
 
-from starsmear.core.errors import StarsmearError
-from starsmear.sim.psf import GaussianSpot, SpotModel, trail_density
-from starsmear.sim.sensor import Sensor
+from ..core.errors import StarsmearError
+from ..sim.psf import GaussianSpot, SpotModel, trail_density
+from ..sim.sensor import Sensor
 
 __all__ = [
     "round_half_away",

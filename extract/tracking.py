@@ -33,10 +33,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from starsmear.core.errors import StarsmearError
-from starsmear.sim.attitude import AngularMotion, propagate
-from starsmear.sim.camera import project
-from starsmear.sim.sensor import Sensor
+from ..core.errors import StarsmearError
+from ..sim.attitude import AngularMotion, propagate
+from ..sim.camera import project
+from ..sim.sensor import Sensor
 
 __all__ = ["TrackingConfig", "TrackingWindows", "window_size_px", "plan_windows",
            "cut_windows", "streak_vectors_px"]

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from starsmear.core.errors import StarsmearError
-from starsmear.extract.context import FrameContext
-from starsmear.extract.detections import (
+from ..core.errors import StarsmearError
+from .context import FrameContext
+from .detections import (
     FLAG_EDGE,
     FLAG_MULTIPLE,
     FLAG_NOTHING,

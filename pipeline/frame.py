@@ -28,12 +28,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from starsmear.core.errors import StarsmearError
-from starsmear.extract.context import FrameContext
-from starsmear.extract.tracking import TrackingWindows
-from starsmear.sim.frame import Frame
-from starsmear.sim.scene import Scene, scene_sensor
-from starsmear.sim.sensor import Sensor
+from ..core.errors import StarsmearError
+from ..extract.context import FrameContext
+from ..extract.tracking import TrackingWindows
+from ..sim.frame import Frame
+from ..sim.scene import Scene, scene_sensor
+from ..sim.sensor import Sensor
 
 __all__ = ["FrameData", "GuideStars", "Windows", "Extraction"]
 

@@ -34,9 +34,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from starsmear.core.units import RAD_TO_ARCSEC
-from starsmear.extract.attitude import attitude_error_arcsec, solve_wahba
-from starsmear.sim.camera import unproject
+from ..core.units import RAD_TO_ARCSEC
+from ..extract.attitude import attitude_error_arcsec, solve_wahba
+from ..sim.camera import unproject
 
 __all__ = ["angular_distance_error", "FrameScore", "score_frame", "Metric", "Column", "Cell", "METRICS",
            "SUMMARY_COLUMNS", "summarise"]

@@ -9,7 +9,7 @@ their own module plus one :func:`register_stage` line, and every user -- the
 sweeps, the reproduction, ``starsmear extract``, the benchmarks -- composes
 the same stages::
 
-    from starsmear.pipeline import stages as st
+    from . import stages as st
     pipe = st.Pipeline([st.GuideSelection(), st.Track(), st.RenderWindows(),
                         st.Extract(["simple"]), st.Score()])
     out = pipe.run(FrameData(sensor=sensor, rng=rng, scene=scene))
@@ -29,18 +29,18 @@ from typing import ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-from starsmear.core.errors import StarsmearError
-from starsmear.core.units import radec_to_unit
-from starsmear.extract.context import FrameContext
-from starsmear.extract.registry import get_method
-from starsmear.extract.tracking import TrackingConfig, cut_windows, plan_windows
-from starsmear.pipeline.frame import Extraction, FrameData, GuideStars, Windows
-from starsmear.pipeline.scoring import score_frame
-from starsmear.sim.camera import project
-from starsmear.sim.frame import empty_truth
-from starsmear.sim.render import render, star_truth
-from starsmear.sim.sensor import Sensor
-from starsmear.sim.windows import render_windows
+from ..core.errors import StarsmearError
+from ..core.units import radec_to_unit
+from ..extract.context import FrameContext
+from ..extract.registry import get_method
+from ..extract.tracking import TrackingConfig, cut_windows, plan_windows
+from ..sim.camera import project
+from ..sim.frame import empty_truth
+from ..sim.render import render, star_truth
+from ..sim.sensor import Sensor
+from ..sim.windows import render_windows
+from .frame import Extraction, FrameData, GuideStars, Windows
+from .scoring import score_frame
 
 __all__ = ["Stage", "Pipeline", "STAGES", "register_stage", "GuideSelection", "GuideFromTruth",
            "Track", "RenderFrame", "RenderWindows", "CutWindows", "Extract", "Score",

@@ -26,7 +26,7 @@ import math
 import numpy as np
 from numba import njit
 
-from starsmear.sim.camera import rotated_pixels
+from .camera import rotated_pixels
 
 _SQRT1_2 = 0.70710678118654752440
 

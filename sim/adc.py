@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from starsmear.sim.sensor import Sensor
+from .sensor import Sensor
 
 __all__ = ["quantize"]
 

@@ -25,8 +25,8 @@ import numpy as np
 from numba import njit
 from scipy.spatial.transform import Rotation
 
-from starsmear.core.errors import StarsmearError
-from starsmear.core.units import unit_to_radec
+from ..core.errors import StarsmearError
+from ..core.units import unit_to_radec
 
 __all__ = [
     "AngularMotion",

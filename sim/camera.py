@@ -27,7 +27,7 @@ import math
 import numpy as np
 from numba import njit
 
-from starsmear.sim.sensor import Sensor
+from .sensor import Sensor
 
 __all__ = ["project", "project_rotated", "unproject", "distort", "undistort", "camera_constants",
            "pixel", "rotated_pixels"]

@@ -20,9 +20,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from starsmear.sim.adc import quantize
-from starsmear.sim.noise import DetectorEffects, cosmic_charge, expected_charge, shot_and_read
-from starsmear.sim.sensor import Sensor
+from .adc import quantize
+from .noise import DetectorEffects, cosmic_charge, expected_charge, shot_and_read
+from .sensor import Sensor
 
 __all__ = ["detector_chain"]
 

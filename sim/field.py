@@ -6,10 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from starsmear.catalog.stars import StarTable, cone_search
-from starsmear.sim.attitude import AngularMotion, propagate
-from starsmear.sim.camera import project, unproject
-from starsmear.sim.sensor import Sensor
+from ..catalog.stars import StarTable, cone_search
+from .attitude import AngularMotion, propagate
+from .camera import project, unproject
+from .sensor import Sensor
 
 __all__ = ["FieldStars", "stars_in_field"]
 

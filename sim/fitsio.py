@@ -24,10 +24,10 @@ from pathlib import Path
 import numpy as np
 from astropy.io import fits
 
-from starsmear.core.errors import StarsmearError
-from starsmear.sim.attitude import AngularMotion
-from starsmear.sim.frame import TRUTH_DTYPE, Frame
-from starsmear.sim.sensor import Sensor
+from ..core.errors import StarsmearError
+from .attitude import AngularMotion
+from .frame import TRUTH_DTYPE, Frame
+from .sensor import Sensor
 
 __all__ = ["write_fits", "read_frame", "write_npz", "read_npz", "fits_hdulist"]
 
@@ -38,7 +38,7 @@ _MOTION = ("accel_rad_s2", "jitter_amp_rad", "jitter_freq_hz", "jitter_phase_rad
 
 def fits_hdulist(frame: Frame) -> fits.HDUList:
     """The HDUs of ``frame`` (see the module docstring)."""
-    from starsmear.sim.wcs import wcs_header
+    from .wcs import wcs_header
 
     hdr = fits.Header()
     hdr.extend(wcs_header(frame.attitude_mid, frame.sensor), update=True)

@@ -6,8 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from starsmear.sim.attitude import AngularMotion
-from starsmear.sim.sensor import Sensor
+from .attitude import AngularMotion
+from .sensor import Sensor
 
 __all__ = ["Frame", "TRUTH_DTYPE", "TRUTH_COLUMNS", "empty_truth"]
 

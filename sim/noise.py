@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from starsmear.sim.sensor import Sensor
+from .sensor import Sensor
 
 __all__ = ["DetectorEffects", "FixedPatterns", "fixed_patterns", "dark_map", "expected_charge",
            "pixel_variance", "shot_and_read", "standard_normal", "cosmic_charge", "exact_poisson_range",

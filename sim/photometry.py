@@ -34,8 +34,8 @@ import logging
 
 import numpy as np
 
-from starsmear.core.errors import StarsmearError
-from starsmear.sim.sensor import Sensor
+from ..core.errors import StarsmearError
+from .sensor import Sensor
 
 __all__ = ["QE_CURVES", "qe", "rho_e_black_body", "rho_e", "electron_rate", "V_ZERO_POINT_W_M2_NM"]
 

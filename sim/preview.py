@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from starsmear.sim.frame import Frame
+from .frame import Frame
 
 __all__ = ["asinh_stretch", "write_png"]
 

@@ -22,15 +22,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from starsmear.core.units import unit_to_radec
-from starsmear.sim.attitude import propagate
-from starsmear.sim.detector import detector_chain
-from starsmear.sim.frame import Frame, empty_truth
-from starsmear.sim.noise import DetectorEffects, pixel_variance
-from starsmear.sim.photometry import electron_rate
-from starsmear.sim.scene import Scene, scene_sensor
-from starsmear.sim.sensor import Sensor
-from starsmear.sim.smear import accumulate, draw_paths, positions, sample_paths
+from ..core.units import unit_to_radec
+from .attitude import propagate
+from .detector import detector_chain
+from .frame import Frame, empty_truth
+from .noise import DetectorEffects, pixel_variance
+from .photometry import electron_rate
+from .scene import Scene, scene_sensor
+from .sensor import Sensor
+from .smear import accumulate, draw_paths, positions, sample_paths
 
 __all__ = ["render", "StarSignal", "star_signal", "star_truth", "normalize_rng"]
 
@@ -180,7 +180,7 @@ def _truth(scene: Scene, sensor: Sensor, idx, u, flux, peak) -> np.ndarray:
 def _positions_at(u, C, motion, sensor, t_each):
     """Position of star i at its own time t_each[i]."""
     Cs = propagate(C, motion, np.asarray(t_each, dtype=float))  # (n, 3, 3)
-    from starsmear.sim.camera import project
+    from .camera import project
     return project(sensor, np.einsum("nij,nj->ni", Cs, u))
 
 

@@ -14,12 +14,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from starsmear.core.conventions import DEFAULT_EPOCH, DEFAULT_GUIDE_MAG_RANGE
-from starsmear.core.errors import StarsmearError
-from starsmear.sim.attitude import AngularMotion, attitude_from_radec_roll, propagate
-from starsmear.sim.camera import unproject
-from starsmear.sim.field import FieldStars
-from starsmear.sim.sensor import Sensor
+from ..core.conventions import DEFAULT_EPOCH, DEFAULT_GUIDE_MAG_RANGE
+from ..core.errors import StarsmearError
+from .attitude import AngularMotion, attitude_from_radec_roll, propagate
+from .camera import unproject
+from .field import FieldStars
+from .sensor import Sensor
 
 __all__ = ["Scene", "scene_sequence", "scene_sensor", "shift_motion", "epoch_plus"]
 
@@ -45,7 +45,7 @@ def epoch_plus(epoch: str, dt_s: float) -> str:
     from astropy.time import TimeDelta
     from erfa import ErfaWarning
 
-    from starsmear.catalog.stars import utc_time
+    from ..catalog.stars import utc_time
 
     t = utc_time(epoch)
     with warnings.catch_warnings():  # utc_time has said it once
@@ -111,10 +111,10 @@ class Scene:
 
         ``catalog`` defaults to ``catalog.load.load_catalog()`` (Hipparcos-2).
         """
-        from starsmear.sim.field import stars_in_field
+        from .field import stars_in_field
 
         if catalog is None:
-            from starsmear.catalog.load import load_catalog
+            from ..catalog.load import load_catalog
             catalog = load_catalog()
         motion = motion or AngularMotion()
         epoch = epoch or DEFAULT_EPOCH
@@ -200,9 +200,9 @@ def scene_sequence(ra_rad: float, dec_rad: float, roll_rad: float = 0.0, *, sens
     if frames > 1 and (not np.isfinite(interval_s) or interval_s < exposure_s):
         raise StarsmearError("the frame interval must be finite and at least the exposure")
     if catalog is None:
-        from starsmear.catalog.load import load_catalog
+        from ..catalog.load import load_catalog
         catalog = load_catalog()
-    from starsmear.sim.field import stars_in_field
+    from .field import stars_in_field
 
     motion = motion or AngularMotion()
     epoch = epoch or DEFAULT_EPOCH

@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from starsmear.core.errors import StarsmearError
+from ..core.errors import StarsmearError
 
 __all__ = ["Sensor"]
 
@@ -267,7 +267,7 @@ class Sensor:
         Keys are the field names, at top level or inside a ``[sensor]``
         table; fields not given keep their defaults.
         """
-        from starsmear.core.tomlfile import read_toml
+        from ..core.tomlfile import read_toml
 
         path = Path(path)
         data = read_toml(path, kind="sensor")

@@ -31,10 +31,10 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.special import ndtr
 
-from starsmear.sim.attitude import AngularMotion, propagate
-from starsmear.sim.camera import project_rotated
-from starsmear.sim.psf import pixel_gaussian
-from starsmear.sim.sensor import Sensor
+from .attitude import AngularMotion, propagate
+from .camera import project_rotated
+from .psf import pixel_gaussian
+from .sensor import Sensor
 
 __all__ = ["Paths", "positions", "sample_paths", "substep_times", "substep_count", "path_substeps",
            "draw_paths", "accumulate", "fast_ndtr", "profiles", "profile_table", "table_reach_px",

@@ -16,9 +16,9 @@ import numpy as np
 from astropy.io import fits
 from astropy.wcs import WCS, Sip
 
-from starsmear.core.units import unit_to_radec
-from starsmear.sim.camera import distort, undistort
-from starsmear.sim.sensor import Sensor
+from ..core.units import unit_to_radec
+from .camera import distort, undistort
+from .sensor import Sensor
 
 __all__ = ["make_wcs", "wcs_header", "SipFit"]
 

@@ -49,22 +49,22 @@ from collections.abc import Callable
 
 import numpy as np
 
-from starsmear.core.errors import StarsmearError
-from starsmear.sim._window_kernels import (
+from ..core.errors import StarsmearError
+from ._window_kernels import (
     draw_pairs,
     near_windows,
     origins_on_detector,
     window_pairs,
 )
-from starsmear.sim.attitude import propagate
-from starsmear.sim.camera import camera_constants
-from starsmear.sim.detector import detector_chain
-from starsmear.sim.frame import empty_truth
-from starsmear.sim.noise import DetectorEffects
-from starsmear.sim.render import _truth, normalize_rng, on_detector_peak, star_rates
-from starsmear.sim.scene import Scene, scene_sensor
-from starsmear.sim.sensor import Sensor
-from starsmear.sim.smear import (
+from .attitude import propagate
+from .camera import camera_constants
+from .detector import detector_chain
+from .frame import empty_truth
+from .noise import DetectorEffects
+from .render import _truth, normalize_rng, on_detector_peak, star_rates
+from .scene import Scene, scene_sensor
+from .sensor import Sensor
+from .smear import (
     _DIRECT_MAX_SUBSTEPS,
     NSIGMA,
     Paths,

@@ -42,8 +42,8 @@ import logging
 import os
 from collections.abc import Sequence
 
-from starsmear.core.errors import StarsmearError
-from starsmear.experiments.bench._common import BenchOptions, Table
+from ...core.errors import StarsmearError
+from ._common import BenchOptions, Table
 
 log = logging.getLogger(__name__)
 
@@ -75,7 +75,7 @@ def check_sections(sections: Sequence[str]) -> tuple[str, ...]:
 def run_sections(sections: Sequence[str] = DEFAULT_SECTIONS,
                  options: BenchOptions | None = None) -> list[tuple[str, list[Table]]]:
     """Run the named sections; returns ``(section, tables)`` in report order."""
-    from starsmear.sim.sensor import Sensor
+    from ...sim.sensor import Sensor
 
     opts = options or BenchOptions()
     sensor = Sensor()

@@ -119,9 +119,9 @@ def omega(rate_deg_s: float, axis_rad: float = RATE_AXIS_RAD) -> np.ndarray:
 def catalog_scene(sensor, rate_deg_s: float, exposure_s: float,
                   pointing: Sequence[float] = (1.0, 0.5, 0.2), *, rate_rad_s=None):
     """The catalog's stars around ``pointing`` (ra, dec, roll in rad), moving at the rate."""
-    from starsmear.experiments.runner import _catalog
-    from starsmear.sim.attitude import AngularMotion
-    from starsmear.sim.scene import Scene
+    from ...sim.attitude import AngularMotion
+    from ...sim.scene import Scene
+    from ..runner import _catalog
 
     w = omega(rate_deg_s) if rate_rad_s is None else np.asarray(rate_rad_s, dtype=float)
     return Scene.from_pointing(*pointing, sensor=sensor, exposure_s=exposure_s,
@@ -130,7 +130,7 @@ def catalog_scene(sensor, rate_deg_s: float, exposure_s: float,
 
 def frame_data(sensor, scene, rng):
     """A :class:`~starsmear.pipeline.frame.FrameData` of a simulated frame."""
-    from starsmear.pipeline.frame import FrameData
+    from ...pipeline.frame import FrameData
 
     return FrameData(sensor=sensor, rng=np.random.default_rng(rng), scene=scene)
 

@@ -3,13 +3,13 @@ reproduction (:func:`experiments.calibrate.calibration_scan`) as two tables."""
 
 from __future__ import annotations
 
-from starsmear.experiments.bench._common import BenchOptions, Table
+from ._common import BenchOptions, Table
 
 __all__ = ["run_section"]
 
 
 def run_section(opts: BenchOptions, sensor=None) -> list[Table]:
-    from starsmear.experiments.calibrate import PAPER_ERR_ARCSEC, PAPER_RATE, calibration_scan
+    from ..calibrate import PAPER_ERR_ARCSEC, PAPER_RATE, calibration_scan
 
     scan = calibration_scan(frames=opts.calibrate_frames, q_values=opts.calibrate_q_e,
                             ppm_values=opts.calibrate_ppm, workers=opts.calibrate_workers)

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from starsmear.experiments.bench._common import BenchOptions, Table, frame_data, omega
+from ._common import BenchOptions, Table, frame_data, omega
 
 __all__ = ["run_section", "bench_crlb", "crlb_pipeline"]
 
@@ -31,8 +31,8 @@ EXPOSURE_S = 0.05
 
 def crlb_pipeline(methods):
     """guide (all stars) -> track (truth, exact gyro) -> render_windows -> extract."""
-    from starsmear.extract.tracking import TrackingConfig
-    from starsmear.pipeline import stages as st
+    from ...extract.tracking import TrackingConfig
+    from ...pipeline import stages as st
 
     return st.Pipeline([st.GuideSelection(mag_range=(-math.inf, math.inf)),
                         st.Track(TrackingConfig(gyro_noise_rad_s=0.0), mode="truth"),
@@ -50,10 +50,10 @@ def _grid_xy(sensor, n_stars: int, rng) -> np.ndarray:
 def bench_crlb(sensor, *, rates, vmags, n_stars: int, seed: int, methods=None) -> list[tuple]:
     """Rows ``(rate, V, method, found, rms along, rms across, CRLB along, CRLB across,
     along / CRLB, across / CRLB)``, lengths in px (rms over the windows)."""
-    from starsmear.extract.crlb import crlb_for_truth
-    from starsmear.extract.registry import METHODS
-    from starsmear.sim.attitude import AngularMotion
-    from starsmear.sim.scene import Scene
+    from ...extract.crlb import crlb_for_truth
+    from ...extract.registry import METHODS
+    from ...sim.attitude import AngularMotion
+    from ...sim.scene import Scene
 
     pipe = crlb_pipeline(tuple(METHODS) if methods is None else tuple(methods))
     rng = np.random.default_rng(seed)

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from starsmear.experiments.bench._common import BenchOptions, Table, catalog_scene, frame_data, ms
+from ._common import BenchOptions, Table, catalog_scene, frame_data, ms
 
 __all__ = ["run_section", "bench_extraction", "EXPOSURE_S", "RATE_DEG_S"]
 
@@ -30,7 +30,7 @@ RATE_DEG_S = 3.0
 
 def extraction_frame(sensor, *, seed: int, n_windows: int = 77):
     """The frame's data up to its windows: guide -> track (truth) -> render -> cut_windows."""
-    from starsmear.pipeline import stages as st
+    from ...pipeline import stages as st
 
     pipe = st.Pipeline([st.GuideSelection(max_tracked=n_windows), st.Track(mode="truth"),
                         st.RenderFrame(), st.CutWindows()])
@@ -45,8 +45,8 @@ def bench_extraction(sensor, *, repeats: int, seed: int, n_windows: int = 77,
     Returns rows ``(method, median s per frame, × simple, correct rate)`` and the frame's
     :class:`~starsmear.pipeline.frame.FrameData` (its windows, extractions and scores).
     """
-    from starsmear.extract.registry import METHODS
-    from starsmear.pipeline import stages as st
+    from ...extract.registry import METHODS
+    from ...pipeline import stages as st
 
     data = extraction_frame(sensor, seed=seed, n_windows=n_windows)
     extract = st.Extract(tuple(METHODS) if methods is None else tuple(methods))

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from starsmear.experiments.bench._common import (
+from ._common import (
     BenchOptions,
     Table,
     catalog_scene,
@@ -43,11 +43,11 @@ def bench_fullframe(sensor, *, frames: int, repeats: int, seed: int,
     """
     import sep
 
-    from starsmear.extract import fullframe
-    from starsmear.extract.context import FrameContext
-    from starsmear.extract.fullframe import detect_streaks
-    from starsmear.extract.matching import match_truth
-    from starsmear.pipeline.stages import RenderFrame
+    from ...extract import fullframe
+    from ...extract.context import FrameContext
+    from ...extract.fullframe import detect_streaks
+    from ...extract.matching import match_truth
+    from ...pipeline.stages import RenderFrame
 
     T = EXPOSURE_S
     render = RenderFrame()

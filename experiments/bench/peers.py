@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from starsmear.experiments.bench._common import (
+from ._common import (
     BenchOptions,
     Table,
     catalog_scene,
@@ -66,7 +66,7 @@ def galsim_render(truth, sensor, exposure_s, seed):
 
 def bench_peers(sensor, *, repeats: int, seed: int) -> list[tuple]:
     """Rows ``(label, median s, × ours)``."""
-    from starsmear.pipeline.stages import RenderFrame
+    from ...pipeline.stages import RenderFrame
 
     T = 0.05
     render = RenderFrame()

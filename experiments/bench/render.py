@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from starsmear.experiments.bench._common import BenchOptions, Table, frame_data, median_time
+from ._common import BenchOptions, Table, frame_data, median_time
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +39,7 @@ RUNNER_FRAMES = 5
 
 
 def _scene(sensor):
-    from starsmear.experiments.bench._common import catalog_scene
+    from ._common import catalog_scene
 
     return catalog_scene(sensor, 0.0, 0.05, (np.radians(80.0), np.radians(30.0), 0.0),
                          rate_rad_s=np.radians([3.0, 0.0, 0.0]))
@@ -58,10 +58,10 @@ def _stage_rows(stages: dict, repeats: int, total_s: float) -> tuple[tuple, ...]
 
 
 def _frame_stages(scene, sensor, repeats, total_s):
-    from starsmear.sim.adc import quantize
-    from starsmear.sim.noise import DetectorEffects, expected_charge, shot_and_read, standard_normal
-    from starsmear.sim.render import star_signal
-    from starsmear.sim.smear import accumulate
+    from ...sim.adc import quantize
+    from ...sim.noise import DetectorEffects, expected_charge, shot_and_read, standard_normal
+    from ...sim.render import star_signal
+    from ...sim.smear import accumulate
 
     s = sensor
     sig = star_signal(scene, s)
@@ -86,9 +86,9 @@ def _frame_stages(scene, sensor, repeats, total_s):
 
 
 def _window_stages(scene, sensor, org, N, repeats, total_s):
-    from starsmear.sim.adc import quantize
-    from starsmear.sim.noise import DetectorEffects, expected_charge, shot_and_read
-    from starsmear.sim.windows import window_signal
+    from ...sim.adc import quantize
+    from ...sim.noise import DetectorEffects, expected_charge, shot_and_read
+    from ...sim.windows import window_signal
 
     s = sensor
     eff = DetectorEffects()
@@ -115,10 +115,10 @@ def runner_windows(*, repeats: int, frames: int = RUNNER_FRAMES) -> dict:
     windows (no truth table).  Returns the condition, the windows and the per-frame
     medians (s) of both.
     """
-    from starsmear.experiments import runner
-    from starsmear.experiments.grid import load_grid
-    from starsmear.pipeline.stages import Pipeline, RenderWindows
-    from starsmear.sim.windows import render_windows
+    from ...pipeline.stages import Pipeline, RenderWindows
+    from ...sim.windows import render_windows
+    from .. import runner
+    from ..grid import load_grid
 
     grid = load_grid(Path(__file__).resolve().parents[1] / "table2.toml")
     cond = max(grid.conditions(), key=lambda c: c.rate_deg_s)
@@ -139,9 +139,9 @@ def runner_windows(*, repeats: int, frames: int = RUNNER_FRAMES) -> dict:
 
 def run_section(opts: BenchOptions, sensor) -> list[Table]:
     """The renderer's timings (see the module docstring); tables of medians."""
-    from starsmear.extract.tracking import TrackingConfig
-    from starsmear.pipeline import stages as st
-    from starsmear.sim.windows import render_windows
+    from ...extract.tracking import TrackingConfig
+    from ...pipeline import stages as st
+    from ...sim.windows import render_windows
 
     repeats = opts.n_repeats(15, 5)
     N = int(opts.render_window_px)

@@ -10,7 +10,7 @@ import sys
 import tempfile
 import time
 
-from starsmear.experiments.bench._common import BenchOptions, Table
+from ._common import BenchOptions, Table
 
 log = logging.getLogger(__name__)
 

@@ -25,8 +25,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from starsmear.experiments.bench._common import BenchOptions, Table
-from starsmear.experiments.sweep import ONE_THREAD_VARS
+from ..sweep import ONE_THREAD_VARS
+from ._common import BenchOptions, Table
 
 log = logging.getLogger(__name__)
 
@@ -37,8 +37,8 @@ N_CONDITIONS = 4
 
 _RUN = """
 import sys
-from starsmear.experiments.grid import Grid
-from starsmear.experiments.sweep import run_sweep
+from ..grid import Grid
+from ..sweep import run_sweep
 g = Grid(rates_deg_s=(1.0, 3.0), exposures_ms=(50.0, 86.0), methods=tuple(sys.argv[1].split(",")),
          frames=int(sys.argv[2]))
 run_sweep(g, sys.argv[5], workers=int(sys.argv[3]), chunk_frames=int(sys.argv[4]),

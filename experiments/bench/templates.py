@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from starsmear.experiments.bench._common import BenchOptions, Table, median_time
+from ._common import BenchOptions, Table, median_time
 
 __all__ = ["run_section", "bench_templates"]
 
 
 def bench_templates(sensor, *, repeats: int) -> list[tuple]:
     """Rows ``(label, median s per template, × simple)``."""
-    from starsmear.extract.template import (
+    from ...extract.template import (
         complex_template,
         complex_template_quadrature,
         simple_template,
