@@ -60,10 +60,6 @@ def _task_name(task) -> str:
     return f"c{ci:04d}_f{a:06d}-{b:06d}"
 
 
-def _write_json_atomic(path: Path, obj) -> None:
-    write_json(path, obj)  # core.files: the one atomic write
-
-
 def _part_ok(path: Path) -> bool:
     """A finished part: a readable JSON list (a torn or corrupt file is recomputed)."""
     try:
@@ -111,7 +107,7 @@ def _prepare(grid: Grid, results: Path, *, resume: bool, overwrite: bool,
     except OSError as exc:
         raise os_error(exc, pdir, action="create") from None
     try:
-        _write_json_atomic(mpath, manifest)
+        write_json(mpath, manifest)
     except BaseException:
         shutil.rmtree(pdir, ignore_errors=True)
         raise
@@ -329,7 +325,7 @@ def _run_tasks(grid: Grid, results: Path, pdir: Path, tasks: list, *, workers, s
         if missing and in_process:
             for t in missing:
                 records = run_chunk(gmap, *t)
-                _write_json_atomic(pdir / f"{_task_name(t)}.json", records)
+                write_json(pdir / f"{_task_name(t)}.json", records)
                 bar.advance()
         elif missing:
             _run_on_dask(grid, gmap, missing, pdir, bar, workers=workers, scheduler=scheduler,
@@ -360,7 +356,7 @@ def _run_on_dask(grid: Grid, gmap: dict, missing: list, pdir: Path, bar: Progres
                     records = fut.result()
                 except _lost_errors() as exc:
                     raise LostCluster(_lost_message(exc, scheduler)) from None
-                _write_json_atomic(pdir / f"{_task_name(t)}.json", records)
+                write_json(pdir / f"{_task_name(t)}.json", records)
                 bar.advance()
         except _lost_errors() as exc:
             raise LostCluster(_lost_message(exc, scheduler)) from None

@@ -57,11 +57,6 @@ class GuideStars:
     def __len__(self) -> int:
         return len(self.ids)
 
-    def take(self, index) -> GuideStars:
-        """The guide stars ``index`` (an index array), in that order."""
-        return GuideStars(ids=self.ids[index], u_icrs=self.u_icrs[index], vmag=self.vmag[index],
-                          rows=None if self.rows is None else self.rows[index])
-
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Windows:

@@ -93,6 +93,11 @@ class FrameScore:
     def false_rate(self) -> float:
         return (self.n_extracted - self.n_correct) / self.n_guide if self.n_guide else float("nan")
 
+    @property
+    def no_error(self) -> bool:
+        """Eq (15) undefined in this frame (fewer than two stars extracted)."""
+        return not math.isfinite(self.err_arcsec)
+
     def to_record(self) -> dict:
         """A JSON-ready record of the fields (NaN -> None, floats rounded for stable files)."""
         out = {}
@@ -225,10 +230,6 @@ class Metric:
     report: tuple[Cell, ...] = ()
 
 
-def _below_2(a):
-    return float(np.sum(a < 2))
-
-
 #: Every metric once: what it is, its unit, and its summary columns.  The order
 #: of the columns is the order of the result files.
 METRICS: tuple[Metric, ...] = (
@@ -248,8 +249,9 @@ METRICS: tuple[Metric, ...] = (
     Metric("false_rate", "", "reported but farther than correct_px / guide stars",
            (Column("false_rate_mean", _mean, False),), report=(Cell("false γ", ("false_rate_mean",), 3),)),
     Metric("n_extracted", "", "stars extracted",
-           (Column("frames", lambda a: len(a), finite_only=False),
-            Column("frames_below_2_stars", _below_2, finite_only=False))),
+           (Column("frames", lambda a: len(a), finite_only=False),)),
+    Metric("no_error", "", "frames whose eq (15) is undefined (fewer than two stars)",
+           (Column("frames_below_2_stars", np.sum, finite_only=False),)),
     Metric("n_guide", "", "guide stars with an opened window",
            (Column("guide_stars_mean", _mean, False),), report=(Cell("guide stars", ("guide_stars_mean",), 1),)),
     Metric("star_err_px", "px", "per-star centroid error against the rendered truth",
