@@ -28,6 +28,12 @@ def add_arguments(p) -> None:
     p.add_argument("--frames", type=int, default=None, help="frames per condition (default 100)")
     p.add_argument("--seed", type=int, default=None, help="seed of everything (default 0)")
     p.add_argument("--sensor", metavar="SENSOR.toml", help="sensor parameters (TOML)")
+    p.add_argument("--vary", action="append", default=[], metavar="NAME=V1,V2,...",
+                   help="an extra axis over any sensor field (read_noise_e, full_well_e, "
+                        "row_readout_us, ...), tracking field (gyro_noise_rad_s, "
+                        "attitude_error_rad, ...) or max_tracked / window_px / guide_mag_max / "
+                        "model_scale_error_ppm / frame_interval_ms; repeatable (a product); "
+                        "results gain one column per axis")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--workers", type=int, default=None,
                    help="local worker processes (default: all cores; 1 runs in-process)")
@@ -38,6 +44,25 @@ def add_arguments(p) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("-o", "--output", required=True, metavar="RESULTS",
                    help="results file (.csv or .parquet); per-task parts go to RESULTS.parts/")
+
+
+def _value(text: str):
+    """A number where the text is one (whole numbers stay whole), else the text."""
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def _vary(text: str) -> tuple[str, list]:
+    """``NAME=V1,V2,...`` -> (name, values); the grid checks the name and the values."""
+    name, sep, values = text.partition("=")
+    vals = [_value(v.strip()) for v in values.split(",") if v.strip()]
+    if not sep or not name.strip() or not vals:
+        raise StarsmearError(f"--vary needs NAME=V1,V2,..., got {text!r}")
+    return name.strip(), vals
 
 
 def build_grid(args):
@@ -69,6 +94,9 @@ def build_grid(args):
         Sensor.from_toml(args.sensor)  # validate, with the sensor file's messages
         s = read_toml(args.sensor, kind="sensor")
         data["sensor"] = {**data.get("sensor", {}), **s.get("sensor", s)}
+    for text in args.vary:
+        name, values = _vary(text)
+        data["vary"] = {**data.get("vary", {}), name: values}
     for key, opt in (("rates_deg_s", "--rates"), ("exposures_ms", "--exposures-ms"),
                      ("methods", "--methods")):
         if key not in data:

@@ -25,10 +25,19 @@ run on the same frames.  TOML keys (all optional but ``rates_deg_s``,
     [sensor]                     # any Sensor field
     read_noise_e = 30
     [tracking]                   # any field of extract.tracking's error model
+    [vary]                       # extra axes (a product with the others): any sensor or
+    read_noise_e = [10, 20, 30]  # tracking field, or max_tracked, window_px, guide_mag_max,
+    max_tracked = [8, 16]        # model_scale_error_ppm, frame_interval_ms
+
+A condition's extra-axis values are in :attr:`Condition.params` and its key
+(which seeds its frames); :meth:`Grid.for_condition` is the grid they make.
+A grid without ``vary`` has the same conditions, keys and seeds as before.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
 import hashlib
 import itertools
 import json
@@ -54,10 +63,14 @@ class Condition:
     rate_deg_s: float
     exposure_ms: float
     rate_axis_deg: float
+    #: values of the grid's extra axes (``vary``), as (name, value) pairs
+    params: tuple[tuple[str, object], ...] = ()
 
     @property
     def key(self) -> str:
-        return f"rate={self.rate_deg_s:g},exp={self.exposure_ms:g},axis={self.rate_axis_deg:g}"
+        """The condition's name; it seeds its frames (extra axes only add to it)."""
+        base = f"rate={self.rate_deg_s:g},exp={self.exposure_ms:g},axis={self.rate_axis_deg:g}"
+        return base + "".join(f",{n}={v!r}" for n, v in self.params)
 
     def omega_rad_s(self) -> np.ndarray:
         """Body rate vector: |omega| about an axis in the sensor x-y plane."""
@@ -83,6 +96,7 @@ class Grid:
     sensor: dict = field(default_factory=dict)
     tracking: dict = field(default_factory=dict)
     model_scale_error_ppm: float = 0.0
+    vary: dict = field(default_factory=dict)
     table: int | None = None
     sweep: str | None = None
     paper_exposures_ms: tuple[float, ...] = ()
@@ -128,10 +142,14 @@ class Grid:
                 raise StarsmearError(f"grid: {name} must be a table, got {getattr(self, name)!r}")
         from ..sim.sensor import Sensor
 
-        sensor = Sensor.from_mapping(self.sensor)  # validate now, with a clear message
+        Sensor.from_mapping(self.sensor)  # validate now, with a clear message
+        self._check_vary()
+        if not self.vary:
+            self.tracking_config()  # [tracking] too (with extra axes: per combination)
         # the work of a frame grows with the square of the smear (core.validate.MAX_SMEAR_PX)
-        smear = (math.radians(max(self.rates_deg_s)) * max(self.exposures_ms) * 1e-3
-                 * sensor.focal_length_px)
+        f_px = max(self.for_condition(c).make_sensor().focal_length_px
+                   for c in self._axis_conditions())
+        smear = math.radians(max(self.rates_deg_s)) * max(self.exposures_ms) * 1e-3 * f_px
         if smear > validate.MAX_SMEAR_PX:
             raise StarsmearError(
                 f"grid: {max(self.rates_deg_s):g} deg/s for {max(self.exposures_ms):g} ms smears "
@@ -157,10 +175,77 @@ class Grid:
         if self.table is not None:
             whole("table")
 
+    def _check_vary(self) -> None:
+        """``vary``: extra axes over any sensor field, tracking field or grid-level tracking
+        setting; each value is validated by building what it sets."""
+        if not isinstance(self.vary, dict):
+            raise StarsmearError(f"grid: vary must be a table of NAME = [values], got {self.vary!r}")
+        known = vary_names()
+        out = {}
+        for name, values in self.vary.items():
+            if name not in known:
+                close = difflib.get_close_matches(str(name), sorted(known), n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise StarsmearError(f"grid: vary: unknown parameter {name!r}{hint}; a sensor or "
+                                     "tracking field, or " + ", ".join(GRID_AXES))
+            vals = list(values) if isinstance(values, list | tuple) else [values]
+            if not vals:
+                raise StarsmearError(f"grid: vary: {name} has no values")
+            if len({repr(v) for v in vals}) != len(vals):
+                raise StarsmearError(f"grid: vary: {name} has repeated values {vals}")
+            out[str(name)] = vals
+        object.__setattr__(self, "vary", out)
+        for c in self._axis_conditions() if out else ():
+            try:
+                self.for_condition(c)  # validates the sensor and tracking it makes
+            except StarsmearError as exc:
+                where = ", ".join(f"{n} = {v!r}" for n, v in c.params)
+                msg = str(exc).replace("grid: ", "").replace("grid [tracking]: ", "")
+                raise StarsmearError(f"grid: vary ({where}): {msg}") from None
+
+    def _axis_conditions(self) -> list[Condition]:
+        """One condition per combination of the extra axes (rate, exposure, axis first)."""
+        return [Condition(rate_deg_s=float(self.rates_deg_s[0]),
+                          exposure_ms=float(self.exposures_ms[0]),
+                          rate_axis_deg=float(self.rate_axis_deg[0]), params=p)
+                for p in self._param_combinations()]
+
+    def _param_combinations(self) -> list[tuple[tuple[str, object], ...]]:
+        names = list(self.vary)
+        return [tuple(zip(names, vals)) for vals in itertools.product(*self.vary.values())]
+
     def conditions(self) -> list[Condition]:
-        return [Condition(rate_deg_s=float(r), exposure_ms=float(e), rate_axis_deg=float(a))
-                for r, e, a in itertools.product(self.rates_deg_s, self.exposures_ms,
-                                                 self.rate_axis_deg)]
+        return [Condition(rate_deg_s=float(r), exposure_ms=float(e), rate_axis_deg=float(a),
+                          params=p)
+                for r, e, a, p in itertools.product(self.rates_deg_s, self.exposures_ms,
+                                                    self.rate_axis_deg,
+                                                    self._param_combinations())]
+
+    def tracking_config(self):
+        """The tracker's :class:`~starsmear.extract.tracking.TrackingConfig` of this grid."""
+        from ..extract.tracking import TrackingConfig
+
+        kw = dict(self.tracking)
+        if self.window_px:
+            kw["window_px"] = self.window_px
+        try:
+            return TrackingConfig(**kw)
+        except (TypeError, ValueError) as exc:
+            raise StarsmearError(f"grid [tracking]: {exc}") from None
+
+    def for_condition(self, cond: Condition) -> Grid:
+        """This grid with ``cond``'s extra-axis values applied (and no extra axes left)."""
+        if not cond.params:
+            return self if not self.vary else dataclasses.replace(self, vary={})
+        sensor, tracking, top = dict(self.sensor), dict(self.tracking), {}
+        for name, value in cond.params:
+            if name in GRID_AXES:
+                top[name] = value
+            elif name in _sensor_names():
+                sensor[name] = value
+            else:
+                tracking[name] = value
+        return dataclasses.replace(self, sensor=sensor, tracking=tracking, vary={}, **top)
 
     def make_sensor(self):
         from ..sim.sensor import Sensor
@@ -189,6 +274,25 @@ class Grid:
             raise StarsmearError(f"{source}: {exc}".replace(f"{source}: grid: ", f"{source}: ")) from None
         except TypeError as exc:
             raise StarsmearError(f"{source}: {exc}") from None
+
+
+#: grid-level settings that ``vary`` may take as axes (the window budget among them)
+GRID_AXES = ("max_tracked", "window_px", "guide_mag_max", "model_scale_error_ppm",
+             "frame_interval_ms")
+
+
+def _sensor_names() -> tuple[str, ...]:
+    from ..sim.sensor import Sensor
+
+    return tuple(Sensor.field_names())
+
+
+def vary_names() -> set[str]:
+    """Every parameter ``vary`` takes: Sensor fields, TrackingConfig fields, :data:`GRID_AXES`."""
+    from ..extract.tracking import TrackingConfig
+
+    tracking = {f.name for f in dataclasses.fields(TrackingConfig) if f.init}
+    return set(_sensor_names()) | tracking | set(GRID_AXES)
 
 
 def load_grid(path: str | Path, **overrides) -> Grid:

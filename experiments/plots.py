@@ -9,7 +9,7 @@ import numpy as np
 
 from ..core.errors import StarsmearError
 
-__all__ = ["plot_sweep", "plot_frame_errors"]
+__all__ = ["plot_sweep", "plot_frame_errors", "extra_axes"]
 
 
 def _save(fig, out: Path) -> None:
@@ -33,17 +33,40 @@ def _pyplot():
     return plt
 
 
+def extra_axes(rows: list[dict]) -> list[str]:
+    """The columns of a results file that are extra grid axes (``vary``), in file order."""
+    from ..pipeline.scoring import SUMMARY_COLUMNS
+
+    base = {"angular_rate_deg_s", "exposure_ms", "rate_axis_deg", "method", "table", "sweep",
+            *SUMMARY_COLUMNS}
+    return [k for k in rows[0] if k not in base] if rows else []
+
+
 def plot_sweep(rows: list[dict], out: Path) -> Path:
     """Error and extraction rate vs rate per method (a curve per exposure), and a
-    rate x exposure heat map of the best method's mean error."""
+    rate x exposure heat map of the best method's mean error; with extra grid axes
+    (``vary``), one row of these panels (a facet) per combination of their values."""
     need = ("angular_rate_deg_s", "exposure_ms", "method", "err_mean_arcsec", "rate_mean")
     if not rows or any(k not in rows[0] for k in need):
         raise StarsmearError(f"not a sweep results file (needs columns {', '.join(need)})")
     plt = _pyplot()
+    extras = extra_axes(rows)
+    combos = list(dict.fromkeys(tuple(str(r[k]) for k in extras) for r in rows))
+    fig, axes = plt.subplots(len(combos), 3, figsize=(16, 4.8 * len(combos)),
+                             constrained_layout=True, squeeze=False)
+    for ax_row, combo in zip(axes, combos):
+        sel = [r for r in rows if tuple(str(r[k]) for k in extras) == combo]
+        _sweep_panels(plt, ax_row, sel, ", ".join(f"{k}={v}" for k, v in zip(extras, combo)))
+    out = Path(out)
+    _save(fig, out)
+    return out
+
+
+def _sweep_panels(plt, axes, rows: list[dict], facet: str) -> None:
+    suffix = f" ({facet})" if facet else ""
     methods = sorted({str(r["method"]) for r in rows})
     rates = sorted({float(r["angular_rate_deg_s"]) for r in rows})
     exps = sorted({float(r["exposure_ms"]) for r in rows})
-    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8), constrained_layout=True)
     styles = ["-", "--", ":", "-."]
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for mi, m in enumerate(methods):
@@ -58,9 +81,11 @@ def plot_sweep(rows: list[dict], out: Path) -> Path:
             axes[0].plot(x, [float(r["err_mean_arcsec"]) for r in sel], **kw)
             axes[1].plot(x, [float(r["rate_mean"]) for r in sel], **kw)
     axes[0].set(xlabel="angular rate (°/s)", ylabel="angular-distance error, eq (15) (arcsec)",
-                title="error vs rate", yscale="log")
+                yscale="log")
+    axes[0].set_title("error vs rate" + suffix, fontsize=9)
     axes[1].set(xlabel="angular rate (°/s)", ylabel="extraction rate (extracted / guide stars)",
-                title="extraction rate vs rate", ylim=(0, 1.02))
+                ylim=(0, 1.02))
+    axes[1].set_title("extraction rate vs rate" + suffix, fontsize=9)
     for ax in axes[:2]:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7, ncol=1 + len(methods) // 4)
@@ -80,12 +105,9 @@ def plot_sweep(rows: list[dict], out: Path) -> Path:
             if best[i][j]:
                 axes[2].text(j, i, f"{grid[i, j]:.1f}\n{best[i][j]}", ha="center", va="center",
                              fontsize=6, color="w")
-    axes[2].set(xlabel="angular rate (°/s)", ylabel="exposure (ms)",
-                title="best method's error (arcsec)")
-    fig.colorbar(im, ax=axes[2], label="eq (15) error (arcsec)")
-    out = Path(out)
-    _save(fig, out)
-    return out
+    axes[2].set(xlabel="angular rate (°/s)", ylabel="exposure (ms)")
+    axes[2].set_title("best method's error (arcsec)" + suffix, fontsize=9)
+    plt.colorbar(im, ax=axes[2], label="eq (15) error (arcsec)")
 
 
 def plot_frame_errors(curves: dict[str, dict[str, np.ndarray]], out: Path, *, title: str) -> Path:

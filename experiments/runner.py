@@ -88,20 +88,6 @@ def start_pointing(seed: int) -> tuple[float, float, float]:
             float(rng.uniform(0, 2 * np.pi)))
 
 
-def _tracking_config(grid: Grid):
-    from ..extract.tracking import TrackingConfig
-
-    kw = dict(grid.tracking)
-    if grid.window_px:
-        kw["window_px"] = grid.window_px
-    try:
-        return TrackingConfig(**kw)
-    except TypeError as exc:
-        from ..core.errors import StarsmearError
-
-        raise StarsmearError(f"grid [tracking]: {exc}") from None
-
-
 def frame_input(grid: Grid, cond: Condition, k: int, *, sensor=None, catalog=None) -> FrameData:
     """Frame ``k`` of ``cond``: its scene (attitude, motion, stars, epoch) and randomness."""
     from ..catalog.stars import DEFAULT_EPOCH_JYEAR_TT, JULIAN_YEAR_S
@@ -144,15 +130,15 @@ def grid_pipeline(grid: Grid, sensor=None) -> Pipeline:
 
     sensor = sensor or grid.make_sensor()
     return st.Pipeline([st.GuideSelection(max_tracked=grid.max_tracked),
-                        st.Track(_tracking_config(grid), mode=grid.windows), st.RenderWindows(),
+                        st.Track(grid.tracking_config(), mode=grid.windows), st.RenderWindows(),
                         st.Extract(grid.methods), st.Score(camera=_scoring_sensor(grid, sensor))])
 
 
 def run_chunk(grid_map: dict, cond_index: int, frame_start: int, frame_stop: int) -> list[dict]:
     """Per-frame, per-method records of frames [start, stop) of one condition."""
     _tune_allocator()
-    grid = Grid(**grid_map)
-    cond = grid.conditions()[cond_index]
+    cond = Grid(**grid_map).conditions()[cond_index]
+    grid = Grid(**grid_map).for_condition(cond)  # the condition's sensor and tracking
     sensor = grid.make_sensor()
     pipe = grid_pipeline(grid, sensor)
     records = []
@@ -162,22 +148,28 @@ def run_chunk(grid_map: dict, cond_index: int, frame_start: int, frame_stop: int
     return records
 
 
+def result_columns(grid: Grid) -> list[str]:
+    """The result file's columns: :data:`RESULT_COLUMNS` with one column per extra axis
+    (``vary``) after the rate axis."""
+    return [*RESULT_COLUMNS[:3], *grid.vary, *RESULT_COLUMNS[3:]]
+
+
 def summary_rows(grid: Grid, records: list[dict]) -> list[dict]:
     """One row per (condition, method), in grid order."""
-    sensor = grid.make_sensor()
-    pix = sensor.pixel_angle_rad * RAD_TO_ARCSEC
     rows = []
     for ci, cond in enumerate(grid.conditions()):
+        pix = grid.for_condition(cond).make_sensor().pixel_angle_rad * RAD_TO_ARCSEC
         for m in grid.methods:
             recs = sorted((r for r in records if r["cond"] == ci and r["method"] == m),
                           key=lambda r: r["frame"])
             s = summarise([FrameScore.from_record(r) for r in recs], pixel_arcsec=pix)
             rows.append(dict(angular_rate_deg_s=cond.rate_deg_s, exposure_ms=cond.exposure_ms,
-                             rate_axis_deg=cond.rate_axis_deg, method=m, **s))
+                             rate_axis_deg=cond.rate_axis_deg, **dict(cond.params), method=m,
+                             **s))
     return rows
 
 
 def write_results(grid: Grid, records: list[dict], path) -> None:
     from .results_io import write_rows
 
-    write_rows(summary_rows(grid, records), RESULT_COLUMNS, path)
+    write_rows(summary_rows(grid, records), result_columns(grid), path)
