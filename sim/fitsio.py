@@ -16,9 +16,11 @@ FITS layout:
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import warnings
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -29,42 +31,177 @@ from .attitude import AngularMotion
 from .frame import TRUTH_DTYPE, Frame
 from .sensor import Sensor
 
-__all__ = ["write_fits", "read_frame", "write_npz", "read_npz", "fits_hdulist"]
+__all__ = ["write_fits", "write_fits_astropy", "read_frame", "write_npz", "read_npz", "fits_hdulist",
+           "primary_header"]
 
 log = logging.getLogger(__name__)
 
 _MOTION = ("accel_rad_s2", "jitter_amp_rad", "jitter_freq_hz", "jitter_phase_rad")
 
 
-def fits_hdulist(frame: Frame) -> fits.HDUList:
-    """The HDUs of ``frame`` (see the module docstring)."""
+def _frame_cards(frame: Frame) -> list[tuple]:
+    """(keyword, value[, comment]) of the cards that change from frame to frame (after the WCS)."""
+    cards = [("DATE-OBS", frame.epoch, "mid-exposure, UTC"),
+             ("EXPTIME", float(frame.exposure_s), "[s] exposure time")]
+    for axis, w in zip("XYZ", np.degrees(frame.motion.rate_rad_s)):
+        cards.append((f"RATE_{axis}", float(np.round(w, 12)),
+                      f"[deg/s] body rate about sensor {axis.lower()}"))
+    cards.append(("SEED", -1 if frame.seed is None else int(frame.seed),
+                  "noise seed (-1: none given)"))
+    cards.append(("IDEAL", bool(frame.ideal), "expected electrons, no noise/quantisation"))
+    cards.append(("BUNIT", "electron" if frame.ideal else "adu"))
+    return cards
+
+
+def _fixed_key(frame: Frame) -> tuple:
+    m = frame.motion
+    return (tuple(frame.sensor.to_mapping().items()),
+            tuple(tuple(float(v) for v in getattr(m, name)) for name in _MOTION))
+
+
+def primary_header(frame: Frame) -> fits.Header:
+    """The primary HDU's own cards (WCS, instant, exposure, rate, seed, sensor, motion)."""
     from .wcs import wcs_header
 
     hdr = fits.Header()
     hdr.extend(wcs_header(frame.attitude_mid, frame.sensor), update=True)
-    hdr["DATE-OBS"] = (frame.epoch, "mid-exposure, UTC")
-    hdr["EXPTIME"] = (float(frame.exposure_s), "[s] exposure time")
-    for axis, w in zip("XYZ", np.degrees(frame.motion.rate_rad_s)):
-        hdr[f"RATE_{axis}"] = (float(np.round(w, 12)), f"[deg/s] body rate about sensor {axis.lower()}")
-    hdr["SEED"] = (-1 if frame.seed is None else int(frame.seed), "noise seed (-1: none given)")
-    hdr["IDEAL"] = (bool(frame.ideal), "expected electrons, no noise/quantisation")
-    hdr["BUNIT"] = "electron" if frame.ideal else "adu"
+    for card in _frame_cards(frame):
+        hdr[card[0]] = card[1:] if len(card) > 2 else card[1]
+    hdr.extend(_fixed_cards(*_fixed_key(frame)))
+    return hdr
+
+
+def _fixed_cards(sensor_items: tuple, motion_values: tuple) -> list[fits.Card]:
+    """The ``HIERARCH SENSOR`` / ``HIERARCH MOTION`` cards."""
+    hdr = fits.Header()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", fits.verify.VerifyWarning)
-        for k, v in frame.sensor.to_mapping().items():
+        for k, v in sensor_items:
             hdr[f"HIERARCH SENSOR {k.upper()}"] = v
-        for name in _MOTION:
-            for axis, v in zip("XYZ", getattr(frame.motion, name)):
-                hdr[f"HIERARCH MOTION {name.upper()}_{axis}"] = float(v)
-    primary = fits.PrimaryHDU(data=np.ascontiguousarray(frame.pixels), header=hdr)
+        for name, values in zip(_MOTION, motion_values):
+            for axis, v in zip("XYZ", values):
+                hdr[f"HIERARCH MOTION {name.upper()}_{axis}"] = v
+    return list(hdr.cards)
+
+
+@lru_cache(maxsize=16)
+def _fixed_text(key: tuple) -> str:
+    """:func:`_fixed_cards` as card images, verified (the same for every frame of a sequence)."""
+    cards = _fixed_cards(*key)
+    for card in cards:
+        card.verify("exception")
+    return "".join(card.image for card in cards)
+
+
+def _primary_text(frame: Frame) -> str:
+    """The card images of :func:`primary_header` without building an astropy Header."""
+    from .wcs import wcs_header
+
+    wcs = list(wcs_header(frame.attitude_mid, frame.sensor).cards)
+    new = [fits.Card(*card) for card in _frame_cards(frame)]
+    keys = [c.keyword for c in wcs]
+    if len(set(keys)) != len(keys) or set(keys) & {c.keyword for c in new}:
+        return "".join(c.image for c in primary_header(frame).cards)  # astropy merges them
+    for card in wcs + new:
+        # numbers and booleans astropy formats always pass its verification; strings may not
+        if isinstance(card.value, str):
+            card.verify("exception")
+    return "".join(c.image for c in wcs + new) + _fixed_text(_fixed_key(frame))
+
+
+def fits_hdulist(frame: Frame) -> fits.HDUList:
+    """The HDUs of ``frame`` (see the module docstring), built by astropy.
+
+    :func:`write_fits` writes the same bytes without it (the tests compare).
+    """
+    primary = fits.PrimaryHDU(data=np.ascontiguousarray(frame.pixels), header=primary_header(frame))
     truth = fits.BinTableHDU(data=np.asarray(frame.truth, dtype=TRUTH_DTYPE), name="TRUTH")
     att = fits.ImageHDU(data=frame.attitudes.astype(np.float64), name="ATTITUDE")
     return fits.HDUList([primary, truth, att])
 
 
-def write_fits(frame: Frame, path: str | Path) -> None:
-    """Write ``frame`` to ``path`` (overwriting).  Use an atomic wrapper for no partial files."""
+def write_fits_astropy(frame: Frame, path: str | Path) -> None:
+    """:func:`write_fits` through astropy's writer (the reference implementation)."""
     fits_hdulist(frame).writeto(path, overwrite=True, output_verify="exception", checksum=False)
+
+
+def write_fits(frame: Frame, path: str | Path) -> None:
+    """Write ``frame`` to ``path`` (overwriting).  Use an atomic wrapper for no partial files.
+
+    The bytes are those of astropy's writer (:func:`write_fits_astropy`): the
+    structural cards come from astropy once per image layout, the data are
+    written as big-endian arrays padded to 2880-byte blocks.
+    """
+    pixels = np.ascontiguousarray(frame.pixels)
+    truth = np.asarray(frame.truth, dtype=TRUTH_DTYPE)
+    if pixels.dtype.kind not in "uif" or pixels.ndim != 2 or len(truth) == 0:
+        write_fits_astropy(frame, path)
+        return
+    before, after = _primary_layout(pixels.dtype.str, pixels.shape)
+    if pixels.dtype.kind == "u":  # stored signed with BZERO = 2^(bits - 1), as astropy does
+        pixels = pixels ^ pixels.dtype.type(1 << (8 * pixels.dtype.itemsize - 1))
+    head, naxis2_at, naxis2_comment = _truth_layout()
+    naxis2 = fits.Card("NAXIS2", len(truth), naxis2_comment).image.encode("ascii")
+    parts = [_header_block(before + _primary_text(frame) + after),
+             _data_block(pixels.astype(pixels.dtype.newbyteorder(">"), copy=False)),
+             head[:naxis2_at] + naxis2 + head[naxis2_at + 80:],
+             _data_block(truth.astype(TRUTH_DTYPE.newbyteorder(">"))),
+             _attitude_header(),
+             _data_block(frame.attitudes.astype(">f8"))]
+    with open(path, "wb") as fh:
+        for part in parts:
+            fh.write(part)
+
+
+def _header_block(cards: str) -> bytes:
+    text = cards + "END".ljust(80)
+    return (text + " " * (-len(text) % 2880)).encode("ascii")
+
+
+def _data_block(a: np.ndarray) -> bytes:
+    b = a.tobytes()
+    return b + bytes(-len(b) % 2880)
+
+
+def _headers_of(hdus: list) -> list[str]:
+    """The header text (cards, END excluded) astropy writes for each HDU of zero-valued data."""
+    buf = io.BytesIO()
+    fits.HDUList(hdus).writeto(buf, output_verify="exception", checksum=False)
+    raw = buf.getvalue().decode("ascii", errors="replace")
+    starts = [i for i in range(0, len(raw), 2880) if raw.startswith(("SIMPLE  =", "XTENSION="), i)]
+    out = []
+    for start in starts:
+        end = start
+        while raw[end:end + 80] != "END".ljust(80):
+            end += 80
+        out.append(raw[start:end])
+    return out
+
+
+@lru_cache(maxsize=8)
+def _primary_layout(dtype: str, shape: tuple) -> tuple[str, str]:
+    """Astropy's structural cards of a primary image: those before the header's own and after."""
+    marker = fits.Card("XMARKERX", 0).image
+    hdu = fits.PrimaryHDU(data=np.zeros(shape, dtype=dtype), header=fits.Header([("XMARKERX", 0)]))
+    text = _headers_of([hdu, fits.ImageHDU(data=np.zeros(1))])[0]  # an extension: EXTEND = T
+    at = text.index(marker)
+    return text[:at], text[at + 80:]
+
+
+@lru_cache(maxsize=1)
+def _truth_layout() -> tuple[bytes, int, str]:
+    """Astropy's TRUTH header block for one row, where its NAXIS2 card is and that card's comment."""
+    hdus = [fits.PrimaryHDU(), fits.BinTableHDU(data=np.zeros(1, dtype=TRUTH_DTYPE), name="TRUTH")]
+    text = _headers_of(hdus)[1]
+    at = next(i for i in range(0, len(text), 80) if text[i:i + 8] == "NAXIS2  ")
+    comment = fits.Card.fromstring(text[at:at + 80]).comment
+    return _header_block(text), at, comment
+
+
+@lru_cache(maxsize=1)
+def _attitude_header() -> bytes:
+    hdus = [fits.PrimaryHDU(), fits.ImageHDU(data=np.zeros((3, 3, 3)), name="ATTITUDE")]
+    return _header_block(_headers_of(hdus)[1])
 
 
 def _starts_like_fits(path: Path) -> bool:

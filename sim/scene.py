@@ -55,6 +55,31 @@ def epoch_plus(epoch: str, dt_s: float) -> str:
         return t.isot
 
 
+def _sequence_epochs(epoch: str, t_s: np.ndarray) -> tuple[list[str], np.ndarray]:
+    """``epoch_plus(epoch, t)`` for every ``t`` of ``t_s``, and their Julian years (TT).
+
+    Two vectorised astropy Times for the whole sequence instead of three per
+    frame; element by element the same arithmetic, so the same labels and
+    Julian years (``julian_year_tt`` of each label) as the per-frame calls.
+    """
+    import warnings
+
+    from astropy.time import Time, TimeDelta
+    from erfa import ErfaWarning
+
+    from ..catalog.stars import julian_year_tt, utc_time
+
+    t0 = utc_time(epoch)  # refuses a malformed epoch, warns once of an extrapolated one
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ErfaWarning)
+        shifted = t0 + TimeDelta(np.asarray(t_s, dtype=float), format="sec")
+        shifted.precision = 6
+        labels = [epoch if dt == 0 else str(s) for dt, s in zip(t_s, shifted.isot)]
+        jyears = Time(labels, format="isot", scale="utc").tt.jyear
+    jyears[np.asarray(t_s) == 0] = julian_year_tt(epoch)
+    return labels, np.asarray(jyears, dtype=float)
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Scene:
     """One exposure's input.
@@ -209,11 +234,12 @@ def scene_sequence(ra_rad: float, dec_rad: float, roll_rad: float = 0.0, *, sens
     C0 = attitude_from_radec_roll(ra_rad, dec_rad, roll_rad)
     t = np.arange(frames) * interval_s
     Cs = propagate(C0, motion, t) if frames > 1 else C0[None]
+    labels, jyears = _sequence_epochs(epoch, t)
     out = []
     for k in range(frames):
         m = shift_motion(motion, float(t[k]))
-        ep = epoch_plus(epoch, float(t[k]))
-        stars = stars_in_field(catalog, Cs[k], sensor, epoch=ep, motion=m,
+        ep = labels[k]
+        stars = stars_in_field(catalog, Cs[k], sensor, epoch=float(jyears[k]), motion=m,
                                exposure_s=_span_s(sensor, exposure_s), max_vmag=max_vmag)
         out.append(Scene(attitude=Cs[k], stars=stars, exposure_s=exposure_s, motion=m, epoch=ep,
                          sensor=sensor))
