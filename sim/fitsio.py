@@ -59,6 +59,13 @@ def _fixed_key(frame: Frame) -> tuple:
             tuple(tuple(float(v) for v in getattr(m, name)) for name in _MOTION))
 
 
+def _cache_key(key: tuple) -> tuple:
+    """``key`` with each value's type and repr: 0.0 and -0.0, 1 and 1.0 and True differ."""
+    sensor_items, motion_values = key
+    return (tuple((k, type(v).__name__, repr(v)) for k, v in sensor_items),
+            tuple(tuple(repr(v) for v in values) for values in motion_values))
+
+
 def primary_header(frame: Frame) -> fits.Header:
     """The primary HDU's own cards (WCS, instant, exposure, rate, seed, sensor, motion)."""
     from .wcs import wcs_header
@@ -84,13 +91,22 @@ def _fixed_cards(sensor_items: tuple, motion_values: tuple) -> list[fits.Card]:
     return list(hdr.cards)
 
 
-@lru_cache(maxsize=16)
+_FIXED_TEXT: dict = {}
+
+
 def _fixed_text(key: tuple) -> str:
     """:func:`_fixed_cards` as card images, verified (the same for every frame of a sequence)."""
-    cards = _fixed_cards(*key)
-    for card in cards:
-        card.verify("exception")
-    return "".join(card.image for card in cards)
+    ck = _cache_key(key)
+    text = _FIXED_TEXT.get(ck)
+    if text is None:
+        cards = _fixed_cards(*key)
+        for card in cards:
+            card.verify("exception")
+        text = "".join(card.image for card in cards)
+        if len(_FIXED_TEXT) >= 16:
+            _FIXED_TEXT.clear()
+        _FIXED_TEXT[ck] = text
+    return text
 
 
 def _primary_text(frame: Frame) -> str:

@@ -86,6 +86,17 @@ def test_same_bytes_as_astropy(case, tmp_path):
     assert (tmp_path / "fast.fits").read_bytes() == (tmp_path / "ref.fits").read_bytes()
 
 
+def test_cached_cards_tell_zero_from_minus_zero(tmp_path):
+    """The sensor / motion cards are cached per sequence: -0.0 and 0.0 must not share them."""
+    sensor = Sensor(width_px=64, height_px=48)
+    for phase in (0.0, -0.0, 0.0):
+        motion = AngularMotion(rate_rad_s=[0.01, 0, 0], jitter_phase_rad=[phase, 0, 0])
+        frame = _frame(sensor, motion)
+        write_fits(frame, tmp_path / "fast.fits")
+        reference_write(frame, tmp_path / "ref.fits")
+        assert (tmp_path / "fast.fits").read_bytes() == (tmp_path / "ref.fits").read_bytes()
+
+
 @pytest.mark.parametrize("case", ["adu", "ideal", "distortion"])
 def test_astropy_reads_the_same_values(case, tmp_path):
     frame = CASES[case]()
