@@ -125,6 +125,11 @@ class StarTable:
                          b_v=self.b_v[index], epoch_jyear=self.epoch_jyear, name=self.name)
 
     @cached_property
+    def max_proper_motion_mas_yr(self) -> float:
+        """The largest total proper motion of the table (computed once)."""
+        return float(np.hypot(self.pmra_mas_yr, self.pmdec_mas_yr).max()) if len(self) else 0.0
+
+    @cached_property
     def unit_vectors(self) -> np.ndarray:
         """(n, 3) ICRS unit vectors at the catalog epoch."""
         return radec_to_unit(self.ra_rad, self.dec_rad)
@@ -170,8 +175,7 @@ def cone_search(table: StarTable, axis, radius_rad: float, *, epoch=None) -> np.
     pad = 0.0
     if epoch is not None and len(table):
         dt = abs(julian_year_tt(epoch) - table.epoch_jyear)
-        pm = np.hypot(table.pmra_mas_yr, table.pmdec_mas_yr)
-        pad = float(pm.max()) * MAS_TO_RAD * dt
+        pad = table.max_proper_motion_mas_yr * MAS_TO_RAD * dt
     r = min(radius_rad + pad, np.pi)
     chord = 2.0 * np.sin(r / 2.0)
     idx = _kdtree(table).query_ball_point(np.asarray(axis, dtype=float), chord)
