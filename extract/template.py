@@ -6,9 +6,8 @@ complex templates are the one spot model of :mod:`sim.psf` (the renderer's):
 the static one a :class:`sim.psf.GaussianSpot` drawn on the template grid
 through the :class:`sim.psf.SpotModel` protocol, the complex one
 :func:`sim.psf.trail_density` on the cached grid (the fewest numpy calls);
-then eq (3).  :func:`smeared_gaussian`, the float
-profile that the streak-aware methods use, is :func:`sim.psf.trail_density`
-(the name is kept for existing callers).
+then eq (3).  The float profile that the streak-aware methods use is
+:func:`sim.psf.trail_density` itself.
 
 Streak vectors ``blur_px`` are end - start displacements (x, y) in px; see
 :mod:`extract.context` for the sign convention.  Templates only depend on the
@@ -44,7 +43,6 @@ __all__ = [
     "simple_template",
     "complex_template",
     "complex_template_quadrature",
-    "smeared_gaussian",
 ]
 
 def round_half_away(v) -> np.ndarray:
@@ -216,8 +214,6 @@ def simple_template(static: np.ndarray, blur_px, *, size_px: int = 7) -> np.ndar
     return _crop(w, cx, cy, size_px)
 
 
-#: Eq (4) in closed form (unit flux, density per px^2): :func:`sim.psf.trail_density`.
-smeared_gaussian = trail_density
 
 
 @functools.lru_cache(maxsize=16)

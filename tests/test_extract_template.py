@@ -13,9 +13,9 @@ from starsmear.extract.template import (
     complex_template_quadrature,
     round_half_away,
     simple_template,
-    smeared_gaussian,
     static_template,
 )
+from starsmear.sim.psf import trail_density as smeared_gaussian  # eq (4), closed form
 from starsmear.sim.sensor import Sensor
 
 STATIC = np.array([[0, 1, 0], [1, 4, 1], [0, 1, 0]])   # hand-checkable, sum 8

@@ -168,22 +168,34 @@ def _tiny_full_tmpfs(path: Path) -> bool:
 
 @pytest.mark.slow
 def test_full_disk(tmp_path, run_cli, hipparcos):
-    disk = tmp_path / "disk"
-    if not _tiny_full_tmpfs(disk):
-        pytest.skip("cannot mount a tmpfs here (needs root)")
+    """ENOSPC is one line: always on /dev/full (a device that is always full, written in
+    place), and, where a tiny tmpfs can be mounted (root, as in CI), on a full folder that
+    must be left as it was."""
     frame = tmp_path / "f.fits"
-    try:
-        assert run_cli("render", *P, "-o", frame)[0] == 0
-        for argv in (["catalog", *P, "-o", disk / "c.csv"],
-                     ["extract", frame, "--method", "simple", "-o", disk / "d.csv"],
-                     ["sweep", *S, "-o", disk / "r.csv"],
-                     ["render", *P, "-o", disk / "g.fits"]):
-            code, _, err = run_cli(*argv)
-            assert code == 2 and err.count("\n") == 1, (argv, err)
-            assert "no space left" in err or "free" in err, err
-            assert sorted(p.name for p in disk.iterdir()) == ["filler"], argv
-    finally:
-        subprocess.run(["umount", str(disk)], check=False)
+    assert run_cli("render", *P, "-o", frame)[0] == 0
+
+    def commands(where):
+        return (["catalog", *P, "-o", where("c.csv")],
+                ["extract", frame, "--method", "simple", "-o", where("d.csv")],
+                ["sweep", *S, "-o", where("r.csv")],
+                ["render", *P, "-o", where("g.fits")])
+
+    def refused(argv):
+        code, _, err = run_cli(*argv)
+        assert code == 2 and err.count("\n") == 1, (argv, err)
+        assert "no space left" in err or "free" in err, err
+
+    for argv in commands(lambda name: "/dev/full"):
+        if argv[0] != "sweep":  # a sweep's parts folder cannot live beside a device
+            refused(argv)
+    disk = tmp_path / "disk"
+    if _tiny_full_tmpfs(disk):
+        try:
+            for argv in commands(lambda name: disk / name):
+                refused(argv)
+                assert sorted(p.name for p in disk.iterdir()) == ["filler"], argv
+        finally:
+            subprocess.run(["umount", str(disk)], check=False)
 
 
 def test_devices_are_written_in_place_never_replaced():
