@@ -137,8 +137,9 @@ def grid_pipeline(grid: Grid, sensor=None) -> Pipeline:
 def run_chunk(grid_map: dict, cond_index: int, frame_start: int, frame_stop: int) -> list[dict]:
     """Per-frame, per-method records of frames [start, stop) of one condition."""
     _tune_allocator()
-    cond = Grid(**grid_map).conditions()[cond_index]
-    grid = Grid(**grid_map).for_condition(cond)  # the condition's sensor and tracking
+    full = Grid(**grid_map)
+    cond = full.conditions()[cond_index]
+    grid = full.for_condition(cond)  # the condition's sensor and tracking
     sensor = grid.make_sensor()
     pipe = grid_pipeline(grid, sensor)
     records = []
