@@ -1,0 +1,259 @@
+"""Lost-in-space star identification: four-star patterns, verified, with a false-match
+probability; and the weighted attitude with its covariance.
+
+:func:`identify` takes the detections of one image (pixels, brightness, centroid
+sigma) and a :class:`extract.patterns.PatternDatabase`:
+
+1. Patterns of the image: sets of four of the ``n_pattern`` brightest detections,
+   brightest first (all sets within the brightest four, then those with the fifth,
+   ...), their six separations through the camera model (:func:`sim.camera.unproject`).
+2. Lookup: the database's patterns whose six sorted separations each agree within
+   ``2 tol_px`` pixels' angle (a separation's error is at most the sum of its two
+   stars' position errors).  The correspondence of the four stars is the permutation
+   (of 24) with the smallest largest separation error.
+3. Attitude of the four (:func:`extract.attitude.solve_wahba`, a proper rotation):
+   every star must then lie within ``1.5 tol_px`` of its catalog star; a mirrored
+   image, whose separations match, fails here.
+4. Verification: the database's verification stars that the attitude puts on the
+   detector, each matched to the nearest detection within ``match_px``.  The
+   false-match probability is the binomial chance that a wrong attitude matches as
+   many: with n catalog stars (the four of the pattern left out), each finding a
+   detection within ``match_px`` by chance with probability
+   q = n_det pi match_px^2 / (W H), P(>= m) = binom.sf(m - 1, n, q), times the number
+   of candidate patterns verified so far (the trials).  The first candidate with
+   ``p_false <= p_max`` is the solution; else there is none.
+5. Refinement: all detections matched to the verification stars again with the
+   attitude, weighted Wahba, twice (:func:`weighted_attitude`).
+
+The attitude covariance (rad^2, about the sensor axes) is Shuster's
+P = (sum_i w_i (I - b_i b_i^T))^-1 with w_i = 1 / sigma_i^2 (the centroid
+sigma in rad), scaled by the reduced chi^2 of the residuals when that exceeds 1.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.stats import binom
+
+from ..sim.camera import project, unproject
+from ..sim.sensor import Sensor
+from .attitude import solve_wahba
+from .patterns import PatternDatabase
+
+__all__ = ["Identification", "IdentifyConfig", "identify", "weighted_attitude"]
+
+_PERMS = np.array(list(itertools.permutations(range(4))), dtype=np.int64)
+_PAIRS = ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
+
+
+@dataclass(frozen=True, kw_only=True)
+class IdentifyConfig:
+    """Parameters of :func:`identify`.
+
+    n_pattern : brightest detections that form patterns
+    tol_px : position error (px) a pattern star may have
+    match_px : verification match radius (px)
+    p_max : largest false-match probability accepted
+    min_matched : fewest verified stars (the pattern's four included)
+    max_candidates : candidate patterns verified at most (then: no solution)
+    """
+
+    n_pattern: int = 9
+    tol_px: float = 3.0
+    match_px: float = 4.0
+    p_max: float = 1e-6
+    min_matched: int = 8
+    max_candidates: int = 2000
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Identification:
+    """The result of :func:`identify`.
+
+    solved : a verified match
+    attitude : (3, 3) ICRS -> sensor, or None
+    cov_rad2 : (3, 3) attitude covariance about the sensor axes (rad^2), or NaN
+    det_index, ids : (k,) matched detections and their catalog ids
+    p_false : false-match probability of the accepted candidate (or of the best one)
+    residual_arcsec : rms angular residual of the matched stars
+    n_candidates : candidate patterns verified
+    reason : why there is no solution ("" when solved)
+    """
+
+    solved: bool
+    attitude: np.ndarray | None = None
+    cov_rad2: np.ndarray = field(default_factory=lambda: np.full((3, 3), np.nan))
+    det_index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    p_false: float = 1.0
+    residual_arcsec: float = math.nan
+    n_candidates: int = 0
+    reason: str = ""
+
+
+def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, float]:
+    """Weighted Wahba (SVD) and Shuster's covariance, scaled by the reduced chi^2 if > 1.
+
+    Returns the attitude (3, 3), its covariance (3, 3) rad^2 about the sensor
+    axes, and the rms residual (rad).
+    """
+    w = 1.0 / np.square(sigma_rad)
+    C = solve_wahba(body, ref, w)
+    pred = ref @ C.T
+    r = np.linalg.norm(np.cross(body, pred), axis=1)
+    F = np.einsum("n,nij->ij", w, np.eye(3)[None] - np.einsum("ni,nj->nij", body, body))
+    try:
+        P = np.linalg.inv(F)
+    except np.linalg.LinAlgError:
+        P = np.full((3, 3), np.nan)
+    dof = max(1, 2 * len(body) - 3)
+    chi2 = float(np.sum(w * r * r)) / dof
+    return C, P * max(1.0, chi2), float(np.sqrt(np.mean(r * r)))
+
+
+def _image_patterns(n: int):
+    """Sets of four of range(n), brightest first: all within the first k, k = 4, 5, ..."""
+    for k in range(3, n):
+        for c in itertools.combinations(range(k), 3):
+            yield (*c, k)
+
+
+def _verify(C: np.ndarray, db: PatternDatabase, sensor: Sensor, tree: cKDTree, n_det: int,
+            match_px: float, radius: float, skip_ids: np.ndarray):
+    """Matched (detection, verification star) pairs of attitude C and the binomial tail."""
+    vi = db.verification_stars(C[2], radius)
+    if not len(vi):
+        return np.zeros(0, np.int64), vi, 1.0, 0
+    vi = vi[~np.isin(db.verify_ids[vi], skip_ids)]
+    x, y = project(sensor, db.verify_u[vi] @ C.T)
+    on = (x >= -0.5) & (x < sensor.width_px - 0.5) & (y >= -0.5) & (y < sensor.height_px - 0.5)
+    vi, x, y = vi[on], x[on], y[on]
+    d, j = tree.query(np.stack([x, y], axis=1), distance_upper_bound=match_px)
+    hit = np.isfinite(d)
+    # one detection per catalog star: the nearer wins
+    jj, first = np.unique(j[hit], return_index=True)
+    m = len(jj)
+    q = min(1.0, n_det * math.pi * match_px ** 2 / (sensor.width_px * sensor.height_px))
+    tail = float(binom.sf(m - 1, len(vi), q)) if m > 0 else 1.0
+    return j[hit][first], vi[hit][first], tail, len(vi)
+
+
+def identify(x: np.ndarray, y: np.ndarray, brightness: np.ndarray, sigma_px: np.ndarray,
+             sensor: Sensor, db: PatternDatabase, *, config: IdentifyConfig | None = None,
+             catalog_u=None) -> Identification:
+    """Identify the stars of one image (see the module docstring).
+
+    Parameters
+    ----------
+    x, y : (n,) arrays
+        Detections (px).
+    brightness : (n,) array
+        Any measure that orders them by brightness (flux).
+    sigma_px : (n,) array
+        Their centroid sigma (px): the weights of the attitude.
+    sensor : Sensor
+        The camera model.
+    db : PatternDatabase
+        Built for this sensor's FOV.
+    config : IdentifyConfig, optional
+    catalog_u : callable, optional
+        ``ids -> (k, 3)`` unit vectors at the image's epoch for the refinement
+        (default: the database's, at its epoch).
+    """
+    cfg = IdentifyConfig() if config is None else config
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    n = len(x)
+    if n < 4:
+        return Identification(solved=False, reason=f"{n} star(s) detected, 4 needed")
+    order = np.argsort(-np.asarray(brightness, float), kind="stable")
+    b_all = unproject(sensor, x, y)
+    pix = 1.0 / sensor.focal_length_px
+    tol = 2.0 * cfg.tol_px * pix
+    star_tol = 1.5 * cfg.tol_px * pix
+    tree = cKDTree(np.stack([x, y], axis=1))
+    radius = math.hypot(sensor.width_px, sensor.height_px) / 2 * pix * 1.05
+    top = order[:cfg.n_pattern]
+    bt = b_all[top]
+    G = np.clip(bt @ bt.T, -1.0, 1.0)
+    Dimg = np.arccos(G)
+    trials = 0
+    best_p = 1.0
+    t_lim = 1e9
+    t0 = time.perf_counter()
+    for quad in _image_patterns(len(top)):
+        q = np.array(quad)
+        Di = Dimg[np.ix_(q, q)]
+        seps = np.sort([Di[i, j] for i, j in _PAIRS])
+        if seps[5] > db.max_sep_rad + tol or seps[0] < 3 * pix:
+            continue
+        cand = db.candidates(seps, tol)
+        if not len(cand):
+            continue
+        cu = db.u[db.quads[cand]]                                   # (c, 4, 3)
+        Dc = np.arccos(np.clip(np.einsum("cik,cjk->cij", cu, cu), -1.0, 1.0))
+        Dp = Dc[:, _PERMS[:, :, None], _PERMS[:, None, :]]           # (c, 24, 4, 4)
+        err = np.abs(Dp - Di[None, None]).max(axis=(2, 3))
+        pbest = np.argmin(err, axis=1)
+        good = err[np.arange(len(cand)), pbest] <= tol
+        for ci in np.flatnonzero(good):
+            trials += 1
+            perm = _PERMS[pbest[ci]]
+            ref = cu[ci][perm]
+            body = bt[q]
+            C = solve_wahba(body, ref)
+            res = np.linalg.norm(np.cross(body, ref @ C.T), axis=1)
+            if res.max() > star_tol:
+                continue                                            # a reflection, or noise
+            pat_ids = db.ids[db.quads[cand[ci]][perm]]
+            dj, vi, tail, nv = _verify(C, db, sensor, tree, n, cfg.match_px, radius, pat_ids)
+            p = min(1.0, tail * trials)
+            best_p = min(best_p, p)
+            if p <= cfg.p_max and len(dj) + 4 >= cfg.min_matched:
+                det = np.concatenate([top[q], dj])
+                ids = np.concatenate([pat_ids, db.verify_ids[vi]])
+                return _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius,
+                               p, trials, catalog_u)
+            if trials >= cfg.max_candidates or time.perf_counter() - t0 > t_lim:
+                return Identification(solved=False, p_false=best_p, n_candidates=trials,
+                                      reason=f"no verified match in {trials} candidates")
+    return Identification(solved=False, p_false=best_p, n_candidates=trials,
+                          reason=("no catalog pattern matches the image's stars" if not trials
+                                  else f"no verified match in {trials} candidate patterns "
+                                  f"(best false-match probability {best_p:.2g})"))
+
+
+def _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius, p, trials,
+            catalog_u) -> Identification:
+    """Weighted attitude of the matched stars; all detections matched again, twice."""
+    pix = 1.0 / sensor.focal_length_px
+    sig = np.asarray(sigma_px, float) * pix
+    uref = db.verify_u
+    id_to_u = dict(zip(db.verify_ids.tolist(), range(len(db.verify_ids))))
+    pat_u = dict(zip(db.ids.tolist(), db.u))
+
+    def ref_of(idlist):
+        if catalog_u is not None:
+            return catalog_u(np.asarray(idlist))
+        return np.array([uref[id_to_u[i]] if i in id_to_u else pat_u[i] for i in idlist])
+
+    P = np.full((3, 3), np.nan)
+    rms = math.nan
+    for _ in range(3):
+        C, P, rms = weighted_attitude(b_all[det], ref_of(ids), sig[det])
+        dj, vi, _, _ = _verify(C, db, sensor, tree, n, cfg.match_px, radius,
+                               np.zeros(0, np.int64))
+        if len(dj) < 4:
+            break
+        det, ids = dj, db.verify_ids[vi]
+    C, P, rms = weighted_attitude(b_all[det], ref_of(ids), sig[det])
+    return Identification(solved=True, attitude=C, cov_rad2=P, det_index=np.asarray(det),
+                          ids=np.asarray(ids), p_false=p, residual_arcsec=math.degrees(rms) * 3600,
+                          n_candidates=trials)

@@ -1,0 +1,284 @@
+"""The frame's streak field from the image alone: the body rate that smeared it.
+
+For a rigid rotation at a constant body rate omega over the exposure T, the
+streak (end - start, px) of a star at pixel p is a function of omega and the
+camera only: :func:`extract.tracking.streak_vectors_px` (the pinhole +
+distortion camera, the attitude propagated over the exposure) is that one
+model, evaluated here with the identity attitude on the directions of the
+pixels (:func:`sim.camera.unproject`).  To first order in omega T it is
+linear, b(p) = J(p) omega, with J(p) (2 x 3) its derivative: near the
+boresight (-omega_y, +omega_x) T f, plus omega_z T times the pixel's offset
+from the principal point turned by 90 deg (a boresight rotation turns the
+stars about the principal point).
+
+:func:`estimate_streak_field` measures the bright blobs of a frame
+(threshold of a 3 x 3 box-smoothed copy at ``k_mask`` sigma over the
+background, 8-connected components with a peak above ``k_peak`` sigma, grey
+second moments of the background-subtracted pixels: for a straight streak
+of length L over a spot of variance s^2 the variance along it is
+L^2 / 12 + s^2 and across it s^2, so L = sqrt(12 (lambda_1 - lambda_2)) and
+its axis the major eigenvector), then fits omega by iteratively reweighted
+least squares: a streak's sign is not seen in a symmetric spot, so each
+blob's measured axis m_i = L_i n_i is given the sign of J_i omega of the
+current estimate, and the fit is started from a cross-boresight estimate
+(the mean axis tensor of the blobs) and from pure boresight rotations of
+either sense, the best kept.  Blobs that disagree by more than
+``outlier_px`` (blends, cosmic rays, frame edges) are dropped.  The image
+fixes omega only up to its sign (omega and -omega draw the same lines): the
+returned rate has its largest component positive.
+
+The covariance of omega is the least-squares covariance,
+sigma^2 (J^T W J)^-1, with sigma^2 the weighted residual variance of the
+kept blobs (px^2) and the blob weights their SNR-derived ones.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..sim.camera import unproject
+from ..sim.sensor import Sensor
+from .fullframe import _background
+from .tracking import streak_vectors_px
+
+__all__ = ["StreakField", "Blobs", "find_blobs", "estimate_streak_field", "streak_jacobian"]
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Blobs:
+    """The bright blobs of a frame: equal-length arrays (n,).
+
+    x, y : grey-weighted centroid (px); flux : sum of grey levels over the
+    background (DN); peak_snr : the smoothed peak over the smoothed noise;
+    axis : (n, 2) unit major axis; length_px : streak length from the
+    moments; var_minor : minor-axis variance (px^2); area : pixels.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    flux: np.ndarray
+    peak_snr: np.ndarray
+    axis: np.ndarray
+    length_px: np.ndarray
+    var_minor: np.ndarray
+    area: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class StreakField:
+    """A frame's streak field: the body rate up to sign, and its covariance.
+
+    omega_rad_s : (3,) body rate about the sensor axes (rad/s), up to sign
+        (the largest component positive); meaningful with ``exposure_s``.
+    cov_rad2_s2 : (3, 3) its covariance.
+    exposure_s : the exposure the rate was computed with.
+    boresight_px : (2,) the streak vector at the principal point (px).
+    n_blobs, n_used : blobs measured / kept by the fit.
+    rms_px : rms residual of the kept blobs' streak vectors (px).
+    """
+
+    omega_rad_s: np.ndarray
+    cov_rad2_s2: np.ndarray
+    exposure_s: float
+    boresight_px: np.ndarray
+    n_blobs: int
+    n_used: int
+    rms_px: float
+
+    def streak_at(self, sensor: Sensor, x, y) -> np.ndarray:
+        """Streak vectors (n, 2) px at pixels (x, y) (the one model, exact in omega)."""
+        s = unproject(sensor, np.atleast_1d(x), np.atleast_1d(y))
+        return streak_vectors_px(sensor, np.eye(3), s, self.omega_rad_s, self.exposure_s)
+
+    @property
+    def sigma_rad_s(self) -> np.ndarray:
+        return np.sqrt(np.clip(np.diag(self.cov_rad2_s2), 0.0, None))
+
+
+def find_blobs(image: np.ndarray, *, k_mask: float = 2.5, k_peak: float = 8.0,
+               min_area_px: int = 5, max_blobs: int = 400) -> tuple[Blobs, float, float]:
+    """The bright blobs of a frame and its background level and noise (DN).
+
+    Parameters
+    ----------
+    image : (H, W) array
+    k_mask, k_peak : float
+        Mask and peak thresholds in sigmas of the 3 x 3-smoothed frame.
+    min_area_px : int
+        Smallest component (px of the mask).
+    max_blobs : int
+        The brightest (by flux) kept.
+    """
+    img = np.asarray(image)
+    f = np.ascontiguousarray(img, dtype=np.uint16 if img.dtype == np.uint16 else np.float32)
+    _, sigma, level = _background(f, 0)
+    g = f.astype(np.float32) - np.float32(level)
+    sm = cv2.blur(g, (3, 3))
+    s_sm = sigma / 3.0
+    mask = (sm > k_mask * s_sm).astype(np.uint8)
+    # (OpenCV's statistics pass costs 8x its labelling here: the sums below are ours)
+    n, lab = cv2.connectedComponents(mask, connectivity=8)
+    empty = Blobs(x=np.zeros(0), y=np.zeros(0), flux=np.zeros(0), peak_snr=np.zeros(0),
+                  axis=np.zeros((0, 2)), length_px=np.zeros(0), var_minor=np.zeros(0),
+                  area=np.zeros(0, np.int64))
+    if n <= 1:
+        return empty, level, sigma
+    nz = cv2.findNonZero(mask)
+    nz = nz.reshape(-1, 2)
+    xx, yy = nz[:, 0], nz[:, 1]
+    li = lab[yy, xx]
+    area = np.bincount(li, minlength=n)
+    w = np.clip(g[yy, xx].astype(np.float64), 0.0, None)
+    peak = np.zeros(n)
+    np.maximum.at(peak, li, sm[yy, xx])
+    S = np.bincount(li, w, n)
+    ok = (area >= min_area_px) & (peak > k_peak * s_sm) & (S > 0)
+    ok[0] = False
+    if not ok.any():
+        return empty, level, sigma
+    xx, yy = xx.astype(np.float64), yy.astype(np.float64)
+    Sx = np.bincount(li, w * xx, n)
+    Sy = np.bincount(li, w * yy, n)
+    Sxx = np.bincount(li, w * xx * xx, n)
+    Sxy = np.bincount(li, w * xx * yy, n)
+    Syy = np.bincount(li, w * yy * yy, n)
+    idx = np.flatnonzero(ok)
+    idx = idx[np.argsort(-S[idx], kind="stable")][:max_blobs]
+    s = S[idx]
+    mx, my = Sx[idx] / s, Sy[idx] / s
+    cxx = Sxx[idx] / s - mx * mx
+    cxy = Sxy[idx] / s - mx * my
+    cyy = Syy[idx] / s - my * my
+    tr, det = cxx + cyy, cxx * cyy - cxy * cxy
+    disc = np.sqrt(np.clip(tr * tr / 4 - det, 0.0, None))
+    l1, l2 = tr / 2 + disc, np.clip(tr / 2 - disc, 0.0, None)
+    ang = 0.5 * np.arctan2(2 * cxy, cxx - cyy)
+    axis = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    length = np.sqrt(np.clip(12.0 * (l1 - l2), 0.0, None))
+    return Blobs(x=mx, y=my, flux=s, peak_snr=peak[idx] / s_sm, axis=axis, length_px=length,
+                 var_minor=l2, area=area[idx].astype(np.int64)), level, sigma
+
+
+def streak_jacobian(sensor: Sensor, x, y, exposure_s: float) -> np.ndarray:
+    """d(streak vector)/d(omega) (n, 2, 3) px per rad/s at pixels (x, y), from the one model.
+
+    Central differences of :func:`extract.tracking.streak_vectors_px` at +-1e-3 rad/s per
+    axis (the model is odd in omega, so the difference is its first-order term).
+    """
+    s = unproject(sensor, np.atleast_1d(x), np.atleast_1d(y))
+    d = 1e-3
+    J = np.empty((len(s), 2, 3))
+    for k in range(3):
+        w = np.zeros(3)
+        w[k] = d
+        bp = streak_vectors_px(sensor, np.eye(3), s, w, exposure_s)
+        bm = streak_vectors_px(sensor, np.eye(3), s, -w, exposure_s)
+        J[:, :, k] = (bp - bm) / (2 * d)
+    return J
+
+
+def _fit(J: np.ndarray, m: np.ndarray, wt: np.ndarray, w0: np.ndarray, outlier_px: float,
+         iters: int = 8) -> tuple[np.ndarray, np.ndarray, float]:
+    """IRLS of m_i = +-J_i omega from ``w0``; returns omega, kept mask, weighted cost."""
+    w = w0.copy()
+    keep = np.ones(len(m), bool)
+    for _ in range(iters):
+        pred = np.einsum("nij,j->ni", J, w)
+        sgn = np.where(np.einsum("ni,ni->n", pred, m) >= 0, 1.0, -1.0)
+        y = m * sgn[:, None]
+        r = np.linalg.norm(y - pred, axis=1)
+        scale = max(1.0, 2.5 * float(np.median(r[keep])) if keep.any() else 1.0)
+        keep = r <= max(outlier_px, scale)
+        if keep.sum() < 3:
+            keep = np.ones(len(m), bool)
+        A = (J[keep] * np.sqrt(wt[keep])[:, None, None]).reshape(-1, 3)
+        b = (y[keep] * np.sqrt(wt[keep])[:, None]).reshape(-1)
+        w_new, *_ = np.linalg.lstsq(A, b, rcond=None)
+        if np.allclose(w_new, w, atol=1e-9, rtol=1e-6):
+            w = w_new
+            break
+        w = w_new
+    pred = np.einsum("nij,j->ni", J, w)
+    r = np.minimum(np.linalg.norm(m - pred, axis=1), np.linalg.norm(m + pred, axis=1))
+    cost = float(np.sum(wt * np.minimum(r, outlier_px) ** 2) / np.sum(wt))
+    return w, keep, cost
+
+
+def estimate_streak_field(image: np.ndarray, sensor: Sensor, exposure_s: float, *,
+                          blobs: Blobs | None = None, outlier_px: float = 3.0,
+                          max_fit_blobs: int = 60) -> StreakField:
+    """Estimate the body rate (up to sign) that smeared ``image`` (see the module docstring).
+
+    Parameters
+    ----------
+    image : (H, W) array
+    sensor : Sensor
+        The camera model (focal length, principal point, distortion, PSF).
+    exposure_s : float
+        Exposure time (s): the rate is the streak field divided by it.
+    blobs : Blobs, optional
+        :func:`find_blobs` of the image, if already measured.
+    outlier_px : float
+        Blobs whose streak vector disagrees with the fit by more are dropped.
+    max_fit_blobs : int
+        The brightest blobs that enter the fit.
+    """
+    if blobs is None:
+        blobs, _, _ = find_blobs(image)
+    T = float(exposure_s)
+    nb = len(blobs)
+    zero = StreakField(omega_rad_s=np.zeros(3), cov_rad2_s2=np.full((3, 3), np.nan),
+                       exposure_s=T, boresight_px=np.zeros(2), n_blobs=nb, n_used=0,
+                       rms_px=math.nan)
+    if nb < 3:
+        return zero
+    b = Blobs(**{k: getattr(blobs, k)[:max_fit_blobs] for k in blobs.__dataclass_fields__})
+    m = b.axis * b.length_px[:, None]
+    # weights: a blob's moments are noisier the fainter it is; saturating the weight
+    # at SNR 50 keeps a few very bright (possibly saturated, blended) stars from ruling
+    wt = np.clip(b.peak_snr, 0.0, 50.0) ** 2
+    J = streak_jacobian(sensor, b.x, b.y, T)
+    # starts: the mean axis tensor (a cross-boresight rate), and pure boresight
+    # rotations of either sense at the median ratio of length to radius
+    Tm = np.einsum("n,ni,nj->ij", wt, m, m) / wt.sum()
+    ev, evec = np.linalg.eigh(Tm)
+    bc = evec[:, 1] * math.sqrt(max(ev[1], 0.0))
+    f = sensor.focal_length_px
+    starts = [np.array([bc[1], -bc[0], 0.0]) / (T * f)]
+    r = np.hypot(b.x - sensor.cx_px, b.y - sensor.cy_px)
+    far = r > 0.2 * min(sensor.width_px, sensor.height_px)
+    if far.sum() >= 3:
+        wz = float(np.median(b.length_px[far] / r[far])) / T
+        starts += [np.array([0.0, 0.0, wz]), np.array([0.0, 0.0, -wz]),
+                   starts[0] + [0.0, 0.0, wz], starts[0] - [0.0, 0.0, wz]]
+    best = None
+    for w0 in starts:
+        w, keep, cost = _fit(J, m, wt, w0, outlier_px)
+        if best is None or cost < best[2]:
+            best = (w, keep, cost)
+    w, keep, _ = best
+    pred = np.einsum("nij,j->ni", J, w)
+    sgn = np.where(np.einsum("ni,ni->n", pred, m) >= 0, 1.0, -1.0)
+    res = m * sgn[:, None] - pred
+    k = keep
+    A = (J[k] * np.sqrt(wt[k])[:, None, None]).reshape(-1, 3)
+    dof = max(1, 2 * int(k.sum()) - 3)
+    s2 = float(np.sum(wt[k, None] * res[k] ** 2)) / dof
+    try:
+        cov = s2 * np.linalg.inv(A.T @ A)
+    except np.linalg.LinAlgError:
+        cov = np.full((3, 3), np.nan)
+    i = int(np.argmax(np.abs(w)))
+    if w[i] < 0:
+        w = -w
+    bore = streak_vectors_px(sensor, np.eye(3), np.array([[0.0, 0.0, 1.0]]), w, T)[0]
+    rms = float(np.sqrt(np.mean(np.sum(res[k] ** 2, axis=1))))
+    return StreakField(omega_rad_s=w, cov_rad2_s2=cov, exposure_s=T, boresight_px=bore,
+                       n_blobs=nb, n_used=int(k.sum()), rms_px=rms)
