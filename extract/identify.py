@@ -62,6 +62,8 @@ class IdentifyConfig:
     p_max : largest false-match probability accepted
     min_matched : fewest verified stars (the pattern's four included)
     max_candidates : candidate patterns verified at most (then: no solution)
+    max_scale_error : a solution whose stars' plate scale differs from the camera's by more
+        (and by more than 5 sigma) is refused: the image is not of this FOV
     """
 
     n_pattern: int = 9
@@ -70,6 +72,7 @@ class IdentifyConfig:
     p_max: float = 1e-6
     min_matched: int = 8
     max_candidates: int = 2000
+    max_scale_error: float = 0.002
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -230,6 +233,21 @@ def identify(x: np.ndarray, y: np.ndarray, brightness: np.ndarray, sigma_px: np.
                                   f"(best false-match probability {best_p:.2g})"))
 
 
+def _plate_scale(C, body, ref, sensor) -> tuple[float, float]:
+    """The image's scale relative to the camera model's: the least-squares factor s of
+    (x - c) = s (x_cat - c) over the matched stars (pixel offsets from the principal
+    point), and its sigma for a 1 px centroid error."""
+    f = sensor.focal_length_px
+    s_img = body
+    s_cat = ref @ C.T
+    ri = s_img[:, :2] / s_img[:, 2:3] * f
+    rc = s_cat[:, :2] / s_cat[:, 2:3] * f
+    den = float(np.sum(rc * rc))
+    if den <= 0:
+        return 1.0, math.inf
+    return float(np.sum(ri * rc)) / den, 1.0 / math.sqrt(den)
+
+
 def _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius, p, trials,
             catalog_u) -> Identification:
     """Weighted attitude of the matched stars; all detections matched again, twice."""
@@ -254,6 +272,11 @@ def _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius, p, t
             break
         det, ids = dj, db.verify_ids[vi]
     C, P, rms = weighted_attitude(b_all[det], ref_of(ids), sig[det])
+    scale, s_sig = _plate_scale(C, b_all[det], ref_of(ids), sensor)
+    if abs(scale - 1.0) > max(5.0 * s_sig, cfg.max_scale_error):
+        return Identification(solved=False, p_false=p, n_candidates=trials,
+                              reason=f"the stars' plate scale differs from the camera's by "
+                              f"{(scale - 1) * 100:+.2f} % (a wrong FOV or focal length)")
     return Identification(solved=True, attitude=C, cov_rad2=P, det_index=np.asarray(det),
                           ids=np.asarray(ids), p_false=p, residual_arcsec=math.degrees(rms) * 3600,
                           n_candidates=trials)

@@ -34,7 +34,8 @@ from .identify import Identification, IdentifyConfig, identify
 from .patterns import PatternDatabase, pattern_database
 from .streakfield import StreakField, estimate_streak_field, find_blobs
 
-__all__ = ["LisSolution", "solve_image", "sensor_fov_deg", "detection_sigma_px"]
+__all__ = ["LisSolution", "solve_image", "sensor_fov_deg", "detection_sigma_px",
+           "catalog_positions"]
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -75,6 +76,29 @@ def detection_sigma_px(det: np.ndarray, sensor: Sensor, streak_px: float, *,
     s2 = sensor.psf_sigma_px ** 2 + 1.0 / 12.0
     snr = np.clip(np.asarray(det["snr"], float), 1.0, None)
     return np.maximum(np.sqrt(s2 + streak_px ** 2 / 12.0) / snr, sigma_floor_px)
+
+
+def catalog_positions(epoch: str | None, catalog=None):
+    """``ids -> (k, 3)`` ICRS unit vectors at ``epoch`` (None: the pattern database's own,
+    at the default epoch), for :func:`solve_image`'s refinement."""
+    if epoch is None:
+        return None
+    if catalog is None:
+        from ..catalog.load import load_catalog
+        catalog = load_catalog()
+    from ..catalog.stars import julian_year_tt
+    from ..core.errors import StarsmearError
+
+    try:
+        julian_year_tt(epoch)
+    except StarsmearError:
+        return None          # an epoch we cannot read: the database's positions
+    pos = {int(h): i for i, h in enumerate(catalog.ids)}
+
+    def u_of(ids) -> np.ndarray:
+        return catalog.unit_vectors_at(epoch, np.array([pos[int(h)] for h in ids], np.int64))
+
+    return u_of
 
 
 def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
