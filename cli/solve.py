@@ -129,7 +129,7 @@ def run(args) -> int:
     if args.exposure_ms is not None:
         validate.number("--exposure-ms", args.exposure_ms, positive=True,
                         maximum=validate.MAX_EXPOSURE_MS)
-    for opt, path in (("-o", args.output), ("--wcs", args.wcs)):
+    for path in (args.output, args.wcs):
         if path is not None:
             check_output(path)
     check_outputs_distinct(("IMAGE", args.image), ("-o", args.output), ("--wcs", args.wcs))

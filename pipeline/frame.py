@@ -13,7 +13,8 @@ field           type                     filled by
 ``plan``        TrackingWindows          ``track``
 ``windows``     :class:`Windows`         ``render_windows`` / ``cut_windows``
 ``extractions`` (:class:`Extraction`,)   ``extract``
-``scores``      (FrameScore,)            ``score``
+``scores``      (FrameScore,)            ``score`` (``score_lis``: LisScore)
+``solution``    extract.lis.LisSolution  ``lost_in_space``
 ==============  =======================  =====================================
 
 The next stages (blind detection, identification, attitude, rate) add their
@@ -131,6 +132,7 @@ class FrameData:
     windows: Windows | None = None
     extractions: tuple[Extraction, ...] = ()
     scores: tuple = ()
+    solution: object | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.rng, np.random.Generator):
