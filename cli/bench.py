@@ -43,6 +43,17 @@ def add_arguments(p) -> None:
                    help="plate-scale residuals to scan (ppm)")
     g.add_argument("--calibrate-workers", type=int, default=1, metavar="W",
                    help="workers of the calibration sweeps (default 1: in-process)")
+    g = p.add_argument_group("section lis (lost in space vs rate, peers side by side)")
+    g.add_argument("--lis-pointings", type=int, default=None, metavar="N",
+                   help="random pointings per rate (default 1000, --quick 20)")
+    g.add_argument("--lis-rates", default="0,1,3,5,10", metavar="R1,...",
+                   help="rates (deg/s, random three-axis direction); default 0,1,3,5,10")
+    g.add_argument("--lis-peer-frames", type=int, default=None, metavar="N",
+                   help="of those, frames per rate given to each peer (default 100, quick 5)")
+    g.add_argument("--tetra3rs-python", default=None, metavar="PYTHON",
+                   help="the python of a virtual environment with tetra3rs (else not run)")
+    g.add_argument("--cedar-python", default=None, metavar="PYTHON",
+                   help="the python of a virtual environment with cedar-solve (else not run)")
 
 
 def _list(text: str, kind=float) -> tuple:
@@ -71,6 +82,10 @@ def run(args) -> int:
     if args.reproduce_frames is not None:
         validate.whole("--reproduce-frames", args.reproduce_frames, minimum=1,
                        maximum=validate.MAX_FRAMES)
+    for name in ("lis_pointings", "lis_peer_frames"):
+        if getattr(args, name) is not None:
+            validate.whole("--" + name.replace("_", "-"), getattr(args, name), minimum=1,
+                           maximum=validate.MAX_FRAMES)
     check_output(args.output)
     opts = BenchOptions(
         quick=args.quick, seed=args.seed, reproduce_frames=args.reproduce_frames,
@@ -78,7 +93,10 @@ def run(args) -> int:
         sweep_repeats=args.sweep_repeats, sweep_chunk_frames=args.sweep_chunk_frames,
         sweep_methods=tuple(m for m in args.sweep_methods.split(",") if m),
         calibrate_frames=args.calibrate_frames, calibrate_q_e=_list(args.calibrate_q),
-        calibrate_ppm=_list(args.calibrate_ppm), calibrate_workers=args.calibrate_workers)
+        calibrate_ppm=_list(args.calibrate_ppm), calibrate_workers=args.calibrate_workers,
+        lis_pointings=args.lis_pointings, lis_rates=_list(args.lis_rates),
+        lis_peer_frames=args.lis_peer_frames, tetra3rs_python=args.tetra3rs_python,
+        cedar_python=args.cedar_python)
     text = to_markdown(run_sections(sections, opts), opts)
     with atomic_write(args.output) as tmp:
         tmp.write_text(text)

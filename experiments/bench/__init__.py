@@ -30,7 +30,10 @@ minutes and run only when named):
 ``sweep`` (opt-in)
     ``starsmear sweep`` with 1 vs 2 local workers in fresh processes (:mod:`.sweep`);
 ``calibrate`` (opt-in, an experiment)
-    the reproduction's calibration scan (:mod:`experiments.calibrate`).
+    the reproduction's calibration scan (:mod:`experiments.calibrate`);
+``lis`` (opt-in, minutes)
+    lost in space from one frame vs rate, with tetra3rs and cedar-solve side by side in
+    their own environments (:mod:`.lis`).
 
 GalSim and SEP are bench-only dependencies, imported by their sections.
 """
@@ -54,7 +57,7 @@ __all__ = ["SECTIONS", "DEFAULT_SECTIONS", "BenchOptions", "Table", "run_section
 SECTIONS: dict[str, str] = {
     "render": "render", "peers": "peers", "templates": "templates", "extract": "extraction",
     "fullframe": "fullframe", "crlb": "crlb", "reproduce": "reproduce", "sweep": "sweep",
-    "calibrate": "calibrate",
+    "calibrate": "calibrate", "lis": "lis",
 }
 #: what ``starsmear bench`` runs without ``--sections`` (not the long sweep and calibrate)
 DEFAULT_SECTIONS: tuple[str, ...] = ("render", "peers", "templates", "extract", "fullframe",

@@ -30,6 +30,11 @@ class BenchOptions:
     sweep_methods : methods of the timed sweeps
     calibrate_frames, calibrate_q_e, calibrate_ppm, calibrate_workers : the calibration scan
         (:func:`experiments.calibrate.calibration_scan`)
+    lis_pointings, lis_rates : section ``lis``: random pointings per rate (None: 1000,
+        quick 20) and the rates (deg/s)
+    lis_peer_frames : of those, the first frames given to each peer (None: 100, quick 5)
+    tetra3rs_python, cedar_python : the Python of each peer's own virtual environment
+        (None: that peer is not run)
     """
 
     quick: bool = False
@@ -45,6 +50,11 @@ class BenchOptions:
     calibrate_q_e: tuple[float, ...] = (36000.0, 40000.0, 44000.0, 48000.0, 100000.0)
     calibrate_ppm: tuple[float, ...] = (0.0, 1700.0, 1850.0)
     calibrate_workers: int = 1
+    lis_pointings: int | None = None
+    lis_rates: tuple[float, ...] = (0.0, 1.0, 3.0, 5.0, 10.0)
+    lis_peer_frames: int | None = None
+    tetra3rs_python: str | None = None
+    cedar_python: str | None = None
 
     def n_repeats(self, full: int = 9, quick: int = 3) -> int:
         """Repeats of a timing (its median is reported): ``repeats`` if given."""
