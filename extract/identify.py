@@ -100,25 +100,56 @@ class Identification:
     reason: str = ""
 
 
-def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray, float]:
-    """Weighted Wahba (SVD) and Shuster's covariance, scaled by the reduced chi^2 if > 1.
+def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, *,
+                      xy: np.ndarray | None = None, cov_px: np.ndarray | None = None,
+                      sensor: Sensor | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+    """Weighted attitude and its covariance from matched star vectors.
 
-    Returns the attitude (3, 3), its covariance (3, 3) rad^2 about the sensor
-    axes, and the rms residual (rad).
+    Weighted Wahba (SVD) with w_i = 1 / sigma_i^2 and Shuster's covariance; with the
+    pixel positions ``xy`` (n, 2), their covariances ``cov_px`` (n, 2, 2) and the camera
+    ``sensor``, then two Gauss-Newton steps on the pixel residuals weighted by those
+    covariances (a streak's centroid is less certain along it than across), the
+    covariance the inverse of their Fisher matrix (the rotation's pixel Jacobian is
+    :func:`extract.streakfield.streak_jacobian` with a unit time).  Either covariance is
+    scaled by the reduced chi^2 of the residuals when that exceeds 1.
+
+    Returns the attitude (3, 3), its covariance (3, 3) rad^2 about the sensor axes, and
+    the rms angular residual (rad).
     """
     w = 1.0 / np.square(sigma_rad)
     C = solve_wahba(body, ref, w)
-    pred = ref @ C.T
-    r = np.linalg.norm(np.cross(body, pred), axis=1)
-    F = np.einsum("n,nij->ij", w, np.eye(3)[None] - np.einsum("ni,nj->nij", body, body))
-    try:
-        P = np.linalg.inv(F)
-    except np.linalg.LinAlgError:
-        P = np.full((3, 3), np.nan)
     dof = max(1, 2 * len(body) - 3)
-    chi2 = float(np.sum(w * r * r)) / dof
-    return C, P * max(1.0, chi2), float(np.sqrt(np.mean(r * r)))
+    if cov_px is not None and xy is not None and sensor is not None and len(body) >= 3:
+        from scipy.spatial.transform import Rotation
+
+        from .streakfield import streak_jacobian
+
+        Rinv = np.linalg.inv(cov_px)
+        for _ in range(2):
+            px, py = project(sensor, ref @ C.T)
+            r = xy - np.stack([px, py], axis=1)
+            J = streak_jacobian(sensor, px, py, 1.0)              # px per rad of rotation
+            JR = np.einsum("nki,nkl->nil", J, Rinv)              # J^T R^-1 (n, 3, 2)
+            F = np.einsum("nil,nlj->ij", JR, J)
+            g = np.einsum("nil,nl->i", JR, r)
+            d = np.linalg.solve(F, g)
+            C = Rotation.from_rotvec(-d).as_matrix() @ C
+        px, py = project(sensor, ref @ C.T)
+        r = xy - np.stack([px, py], axis=1)
+        J = streak_jacobian(sensor, px, py, 1.0)
+        F = np.einsum("nki,nkl,nlj->ij", J, Rinv, J)
+        chi2 = float(np.einsum("ni,nij,nj->", r, Rinv, r)) / dof
+        P = np.linalg.inv(F)
+    else:
+        F = np.einsum("n,nij->ij", w, np.eye(3)[None] - np.einsum("ni,nj->nij", body, body))
+        try:
+            P = np.linalg.inv(F)
+        except np.linalg.LinAlgError:
+            P = np.full((3, 3), np.nan)
+        res = np.linalg.norm(np.cross(body, ref @ C.T), axis=1)
+        chi2 = float(np.sum(w * res * res)) / dof
+    res = np.linalg.norm(np.cross(body, ref @ C.T), axis=1)
+    return C, P * max(1.0, chi2), float(np.sqrt(np.mean(res * res)))
 
 
 def _image_patterns(n: int):
@@ -150,7 +181,7 @@ def _verify(C: np.ndarray, db: PatternDatabase, sensor: Sensor, tree: cKDTree, n
 
 def identify(x: np.ndarray, y: np.ndarray, brightness: np.ndarray, sigma_px: np.ndarray,
              sensor: Sensor, db: PatternDatabase, *, config: IdentifyConfig | None = None,
-             catalog_u=None) -> Identification:
+             catalog_u=None, cov_px: np.ndarray | None = None) -> Identification:
     """Identify the stars of one image (see the module docstring).
 
     Parameters
@@ -161,6 +192,9 @@ def identify(x: np.ndarray, y: np.ndarray, brightness: np.ndarray, sigma_px: np.
         Any measure that orders them by brightness (flux).
     sigma_px : (n,) array
         Their centroid sigma (px): the weights of the attitude.
+    cov_px : (n, 2, 2) array, optional
+        Their centroid covariance (px^2), for the attitude's final weighted fit and its
+        covariance (:func:`weighted_attitude`).
     sensor : Sensor
         The camera model.
     db : PatternDatabase
@@ -223,7 +257,7 @@ def identify(x: np.ndarray, y: np.ndarray, brightness: np.ndarray, sigma_px: np.
                 det = np.concatenate([top[q], dj])
                 ids = np.concatenate([pat_ids, db.verify_ids[vi]])
                 return _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius,
-                               p, trials, catalog_u)
+                               p, trials, catalog_u, np.stack([x, y], axis=1), cov_px)
             if trials >= cfg.max_candidates or time.perf_counter() - t0 > t_lim:
                 return Identification(solved=False, p_false=best_p, n_candidates=trials,
                                       reason=f"no verified match in {trials} candidates")
@@ -249,7 +283,7 @@ def _plate_scale(C, body, ref, sensor) -> tuple[float, float]:
 
 
 def _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius, p, trials,
-            catalog_u) -> Identification:
+            catalog_u, xy, cov_px) -> Identification:
     """Weighted attitude of the matched stars; all detections matched again, twice."""
     pix = 1.0 / sensor.focal_length_px
     sig = np.asarray(sigma_px, float) * pix
@@ -264,14 +298,15 @@ def _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius, p, t
 
     P = np.full((3, 3), np.nan)
     rms = math.nan
-    for _ in range(3):
+    for _ in range(2):
         C, P, rms = weighted_attitude(b_all[det], ref_of(ids), sig[det])
         dj, vi, _, _ = _verify(C, db, sensor, tree, n, cfg.match_px, radius,
                                np.zeros(0, np.int64))
         if len(dj) < 4:
             break
         det, ids = dj, db.verify_ids[vi]
-    C, P, rms = weighted_attitude(b_all[det], ref_of(ids), sig[det])
+    C, P, rms = weighted_attitude(b_all[det], ref_of(ids), sig[det], xy=xy[det],
+                                  cov_px=None if cov_px is None else cov_px[det], sensor=sensor)
     scale, s_sig = _plate_scale(C, b_all[det], ref_of(ids), sensor)
     if abs(scale - 1.0) > max(5.0 * s_sig, cfg.max_scale_error):
         return Identification(solved=False, p_false=p, n_candidates=trials,

@@ -35,7 +35,7 @@ from .patterns import PatternDatabase, pattern_database
 from .streakfield import StreakField, estimate_streak_field, find_blobs
 
 __all__ = ["LisSolution", "solve_image", "sensor_fov_deg", "detection_sigma_px",
-           "catalog_positions"]
+           "catalog_positions", "detection_cov_px"]
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -101,6 +101,29 @@ def catalog_positions(epoch: str | None, catalog=None):
     return u_of
 
 
+def detection_cov_px(det: np.ndarray, sensor: Sensor, sf: StreakField, blur: np.ndarray,
+                     sigma_px: np.ndarray) -> np.ndarray:
+    """Centroid covariances (n, 2, 2) px^2: ``sigma_px`` across the local streak, and along
+    it that plus the template mismatch.
+
+    The detector matches every star with the one streak of the principal point; where
+    the field's own streak b(p) differs from it (a boresight rate), the correlation of
+    two segments of different length has a flat top |b(p) - b_0| long, and the peak
+    lies anywhere on it: a uniform error of that width, variance |b(p) - b_0|^2 / 12,
+    along the streak.
+    """
+    n = len(det)
+    s2 = np.square(sigma_px)
+    if n == 0 or sf.n_used == 0:
+        return s2[:, None, None] * np.eye(2)[None]
+    b = sf.streak_at(sensor, det["x"], det["y"])
+    Lb = np.linalg.norm(b, axis=1)
+    u = np.where(Lb[:, None] > 1e-9, b / np.maximum(Lb, 1e-9)[:, None], np.array([1.0, 0.0]))
+    mis2 = np.sum(np.square(b - blur[None]), axis=1) / 12.0
+    return (s2[:, None, None] * np.eye(2)[None]
+            + mis2[:, None, None] * np.einsum("ni,nj->nij", u, u))
+
+
 def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
                 db: PatternDatabase | None = None, config: IdentifyConfig | None = None,
                 detector: FullFrameConfig | None = None, catalog_u=None) -> LisSolution:
@@ -135,8 +158,9 @@ def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
     t1 = time.perf_counter()
     L = float(math.hypot(*blur))
     sig = detection_sigma_px(det, sensor, L)
+    cov = detection_cov_px(det, sensor, sf, blur, sig)
     ident = identify(det["x"], det["y"], det["flux"], sig, sensor, db, config=config,
-                     catalog_u=catalog_u)
+                     catalog_u=catalog_u, cov_px=cov)
     t2 = time.perf_counter()
     return LisSolution(field=sf, detections=det, sigma_px=sig, ident=ident, t_solve_s=t2 - t0,
                        t_detect_s=t1 - t0)

@@ -12,8 +12,8 @@ from the principal point turned by 90 deg (a boresight rotation turns the
 stars about the principal point).
 
 :func:`estimate_streak_field` measures the bright blobs of a frame
-(threshold of a 3 x 3 box-smoothed copy at ``k_mask`` sigma over the
-background, 8-connected components with a peak above ``k_peak`` sigma, grey
+(threshold of a 3 x 3 box-smoothed copy of the 2 x 2-binned frame at ``k_mask``
+sigma over the background, 8-connected components with a peak above ``k_peak`` sigma, grey
 second moments of the background-subtracted pixels: for a straight streak
 of length L over a spot of variance s^2 the variance along it is
 L^2 / 12 + s^2 and across it s^2, so L = sqrt(12 (lambda_1 - lambda_2)) and
@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..sim.camera import unproject
+from ..sim.camera import project, unproject
 from ..sim.sensor import Sensor
 from .fullframe import _background
 from .tracking import streak_vectors_px
@@ -103,7 +103,7 @@ class StreakField:
 
 
 def find_blobs(image: np.ndarray, *, k_mask: float = 2.5, k_peak: float = 8.0,
-               min_area_px: int = 5, max_blobs: int = 400) -> tuple[Blobs, float, float]:
+               min_area_px: int = 3, max_blobs: int = 400) -> tuple[Blobs, float, float]:
     """The bright blobs of a frame and its background level and noise (DN).
 
     Parameters
@@ -112,16 +112,21 @@ def find_blobs(image: np.ndarray, *, k_mask: float = 2.5, k_peak: float = 8.0,
     k_mask, k_peak : float
         Mask and peak thresholds in sigmas of the 3 x 3-smoothed frame.
     min_area_px : int
-        Smallest component (px of the mask).
+        Smallest component (binned px of the mask).
     max_blobs : int
         The brightest (by flux) kept.
     """
     img = np.asarray(image)
     f = np.ascontiguousarray(img, dtype=np.uint16 if img.dtype == np.uint16 else np.float32)
     _, sigma, level = _background(f, 0)
-    g = f.astype(np.float32) - np.float32(level)
+    # on the 2 x 2-binned frame (its mean): a quarter of the pixels to label and sum;
+    # the binned pixel's own 1/12 px^2 adds to both axes' variance alike, so the length
+    # sqrt(12 (lambda_1 - lambda_2)) is unbiased by it
+    H2, W2 = f.shape[0] // 2, f.shape[1] // 2
+    g = cv2.resize(f[:2 * H2, :2 * W2].astype(np.float32), (W2, H2),
+                   interpolation=cv2.INTER_AREA) - np.float32(level)
     sm = cv2.blur(g, (3, 3))
-    s_sm = sigma / 3.0
+    s_sm = sigma / 6.0
     mask = (sm > k_mask * s_sm).astype(np.uint8)
     # (OpenCV's statistics pass costs 8x its labelling here: the sums below are ours)
     n, lab = cv2.connectedComponents(mask, connectivity=8)
@@ -153,39 +158,46 @@ def find_blobs(image: np.ndarray, *, k_mask: float = 2.5, k_peak: float = 8.0,
     idx = idx[np.argsort(-S[idx], kind="stable")][:max_blobs]
     s = S[idx]
     mx, my = Sx[idx] / s, Sy[idx] / s
-    cxx = Sxx[idx] / s - mx * mx
-    cxy = Sxy[idx] / s - mx * my
-    cyy = Syy[idx] / s - my * my
+    cxx = (Sxx[idx] / s - mx * mx) * 4.0          # binned px^2 -> px^2
+    cxy = (Sxy[idx] / s - mx * my) * 4.0
+    cyy = (Syy[idx] / s - my * my) * 4.0
+    mx, my = 2.0 * mx + 0.5, 2.0 * my + 0.5       # binned pixel I spans pixels 2I, 2I + 1
     tr, det = cxx + cyy, cxx * cyy - cxy * cxy
     disc = np.sqrt(np.clip(tr * tr / 4 - det, 0.0, None))
     l1, l2 = tr / 2 + disc, np.clip(tr / 2 - disc, 0.0, None)
     ang = 0.5 * np.arctan2(2 * cxy, cxx - cyy)
     axis = np.stack([np.cos(ang), np.sin(ang)], axis=1)
     length = np.sqrt(np.clip(12.0 * (l1 - l2), 0.0, None))
-    return Blobs(x=mx, y=my, flux=s, peak_snr=peak[idx] / s_sm, axis=axis, length_px=length,
+    return Blobs(x=mx, y=my, flux=4.0 * s, peak_snr=peak[idx] / s_sm, axis=axis, length_px=length,
                  var_minor=l2, area=area[idx].astype(np.int64)), level, sigma
 
 
 def streak_jacobian(sensor: Sensor, x, y, exposure_s: float) -> np.ndarray:
-    """d(streak vector)/d(omega) (n, 2, 3) px per rad/s at pixels (x, y), from the one model.
+    """d(streak vector)/d(omega) (n, 2, 3) px per rad/s at pixels (x, y).
 
-    Central differences of :func:`extract.tracking.streak_vectors_px` at +-1e-3 rad/s per
-    axis (the model is odd in omega, so the difference is its first-order term).
+    The first-order term of :func:`extract.tracking.streak_vectors_px`: over the
+    exposure T a rate omega turns a direction s by ds = -(omega T) x s (the CONTRACT's
+    kinematics), and the camera model (:func:`sim.camera.project`, with its
+    distortion) maps that to pixels; the derivative is taken by central differences of
+    the projection at +-1e-6 rad per axis (tests/test_solve.py checks it against
+    ``streak_vectors_px``).
     """
     s = unproject(sensor, np.atleast_1d(x), np.atleast_1d(y))
-    d = 1e-3
+    d = 1e-6
     J = np.empty((len(s), 2, 3))
     for k in range(3):
-        w = np.zeros(3)
-        w[k] = d
-        bp = streak_vectors_px(sensor, np.eye(3), s, w, exposure_s)
-        bm = streak_vectors_px(sensor, np.eye(3), s, -w, exposure_s)
-        J[:, :, k] = (bp - bm) / (2 * d)
+        e = np.zeros(3)
+        e[k] = d
+        ds = -np.cross(e, s)
+        xp, yp = project(sensor, s + ds)
+        xm, ym = project(sensor, s - ds)
+        J[:, 0, k] = (xp - xm) / (2 * d) * exposure_s
+        J[:, 1, k] = (yp - ym) / (2 * d) * exposure_s
     return J
 
 
 def _fit(J: np.ndarray, m: np.ndarray, wt: np.ndarray, w0: np.ndarray, outlier_px: float,
-         iters: int = 8) -> tuple[np.ndarray, np.ndarray, float]:
+         iters: int = 6) -> tuple[np.ndarray, np.ndarray, float]:
     """IRLS of m_i = +-J_i omega from ``w0``; returns omega, kept mask, weighted cost."""
     w = w0.copy()
     keep = np.ones(len(m), bool)
@@ -201,10 +213,10 @@ def _fit(J: np.ndarray, m: np.ndarray, wt: np.ndarray, w0: np.ndarray, outlier_p
         A = (J[keep] * np.sqrt(wt[keep])[:, None, None]).reshape(-1, 3)
         b = (y[keep] * np.sqrt(wt[keep])[:, None]).reshape(-1)
         w_new, *_ = np.linalg.lstsq(A, b, rcond=None)
-        if np.allclose(w_new, w, atol=1e-9, rtol=1e-6):
-            w = w_new
-            break
+        done = float(np.max(np.abs(w_new - w))) < 1e-7
         w = w_new
+        if done:
+            break
     pred = np.einsum("nij,j->ni", J, w)
     r = np.minimum(np.linalg.norm(m - pred, axis=1), np.linalg.norm(m + pred, axis=1))
     cost = float(np.sum(wt * np.minimum(r, outlier_px) ** 2) / np.sum(wt))
@@ -256,8 +268,8 @@ def estimate_streak_field(image: np.ndarray, sensor: Sensor, exposure_s: float, 
     far = r > 0.2 * min(sensor.width_px, sensor.height_px)
     if far.sum() >= 3:
         wz = float(np.median(b.length_px[far] / r[far])) / T
-        starts += [np.array([0.0, 0.0, wz]), np.array([0.0, 0.0, -wz]),
-                   starts[0] + [0.0, 0.0, wz], starts[0] - [0.0, 0.0, wz]]
+        starts += [np.array([0.0, 0.0, wz]), starts[0] + [0.0, 0.0, wz],
+                   starts[0] - [0.0, 0.0, wz]]
     best = None
     for w0 in starts:
         w, keep, cost = _fit(J, m, wt, w0, outlier_px)
