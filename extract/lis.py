@@ -35,7 +35,7 @@ from .patterns import PatternDatabase, pattern_database
 from .streakfield import StreakField, estimate_streak_field, find_blobs
 
 __all__ = ["LisSolution", "solve_image", "sensor_fov_deg", "detection_sigma_px",
-           "catalog_positions", "detection_cov_px"]
+           "catalog_positions", "detection_cov_px", "dither_if_quantised"]
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -124,6 +124,23 @@ def detection_cov_px(det: np.ndarray, sensor: Sensor, sf: StreakField, blur: np.
             + mis2[:, None, None] * np.einsum("ni,nj->nij", u, u))
 
 
+def dither_if_quantised(image: np.ndarray) -> np.ndarray:
+    """The image as uint16 or float32 (what the compiled kernels read); an integer image
+    whose sky noise is below one grey level (most of its sky on one level, a MAD of 0,
+    e.g. an 8-bit PNG of a faint sky) gets a uniform dither of +-0.5 level (fixed seed,
+    variance + 1/12), so that the robust noise estimates see the noise it has."""
+    img = np.asarray(image)
+    sub = img[::8, ::8].astype(np.float64)
+    integer = img.dtype.kind in "iu" or bool(np.all(sub == np.round(sub)))
+    if integer and sub.size:
+        med = np.median(sub)
+        if np.median(np.abs(sub - med)) == 0:
+            rng = np.random.default_rng(0)
+            return (img.astype(np.float32)
+                    + rng.uniform(-0.5, 0.5, img.shape).astype(np.float32))
+    return img if img.dtype == np.uint16 else img.astype(np.float32)
+
+
 def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
                 db: PatternDatabase | None = None, config: IdentifyConfig | None = None,
                 detector: FullFrameConfig | None = None, catalog_u=None) -> LisSolution:
@@ -147,6 +164,7 @@ def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
     t0 = time.perf_counter()
     if db is None:
         db = pattern_database(sensor_fov_deg(sensor))
+    image = dither_if_quantised(np.asarray(image))
     blobs, _, _ = find_blobs(image)
     sf = estimate_streak_field(image, sensor, exposure_s, blobs=blobs)
     blur = sf.boresight_px

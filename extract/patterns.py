@@ -66,17 +66,11 @@ def local_brightest(u: np.ndarray, vmag: np.ndarray, radius_rad: float, k: int) 
     order of increasing V.
     """
     order = np.lexsort((np.arange(len(vmag)), vmag))
-    tree = cKDTree(u[order])
-    keep = np.zeros(len(order), bool)
-    chord = _chord(radius_rad)
-    # in chunks: every star's neighbours within the cone, counted when brighter (earlier)
-    for a in range(0, len(order), 4096):
-        b = min(len(order), a + 4096)
-        nb = tree.query_ball_point(u[order[a:b]], chord)
-        for i, lst in enumerate(nb):
-            n_brighter = sum(1 for j in lst if j < a + i)
-            keep[a + i] = n_brighter < k
-    return order[keep]
+    # every pair within the cone once (i < j in brightness order): j has i brighter
+    pairs = cKDTree(u[order]).query_pairs(_chord(radius_rad), output_type="ndarray")
+    brighter = np.bincount(pairs.max(axis=1), minlength=len(order)) if len(pairs) else \
+        np.zeros(len(order), np.int64)
+    return order[brighter < k]
 
 
 def _separations(u: np.ndarray, quads: np.ndarray) -> np.ndarray:
@@ -211,10 +205,10 @@ def build_pattern_database(catalog: StarTable, fov_deg: float, *, pattern_stars:
     u_all = catalog.unit_vectors_at(epoch, good)
     v_all = catalog.vmag[good]
     fov = math.radians(fov_deg)
-    # the candidate pool: about 8x the pattern stars' density of the brightest (V), enough
+    # the candidate pool: about 4x the verification stars' density of the brightest (V), enough
     # for the local-brightest rule, and no more (its cost grows with the pool's density)
     cone = (1.0 - math.cos(fov / 2.0)) / 2.0
-    n_pool = min(len(good), int(8 * max(pattern_stars, verify_stars) / cone))
+    n_pool = min(len(good), int(4 * max(pattern_stars, verify_stars) / cone))
     pool = np.argsort(v_all, kind="stable")[:n_pool]
     ps = pool[local_brightest(u_all[pool], v_all[pool], fov / 2.0, pattern_stars)]
     vs = pool[local_brightest(u_all[pool], v_all[pool], fov / 2.0, verify_stars)]

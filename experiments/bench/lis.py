@@ -67,7 +67,7 @@ def bench_lis(sensor, *, pointings: int, rates, seed: int, peer_frames: int = 0,
     import cv2
 
     from ...catalog.hipparcos import cache_dir
-    from ...extract.lis import sensor_fov_deg
+    from ...extract.lis import sensor_fov_deg, solve_image
     from ...extract.patterns import pattern_database
     from ...pipeline.frame import FrameData
     from ...pipeline.lis import LostInSpace, ScoreLis, summarise_lis
@@ -88,7 +88,7 @@ def bench_lis(sensor, *, pointings: int, rates, seed: int, peer_frames: int = 0,
     ours, peer_rows, builds = [], [], {"ours (load or build)": db_s, "ours (build)": db.build_s}
     fov_h = math.degrees(2 * math.atan(sensor.width_px / 2 / sensor.focal_length_px))
     for ri, rate in enumerate(rates):
-        scores, truths, keep = [], [], []
+        scores, truths, keep, warm = [], [], [], []
         for i in range(pointings):
             rng = np.random.default_rng([seed, ri, i])
             (ra, dec, roll), w = random_pointing(rng, rate)
@@ -97,6 +97,11 @@ def bench_lis(sensor, *, pointings: int, rates, seed: int, peer_frames: int = 0,
             fr = render.run(frame_data(sensor, sc, rng)).frame
             out = solve.run(FrameData(sensor=sensor, frame=fr))
             scores.append(out.scores[0])
+            # the same frame again: the detector's filter tables of this streak are cached,
+            # as for a tracker's next frame at a steady rate
+            t_w = time.perf_counter()
+            solve_image(fr.pixels, sensor, exposure_s=EXPOSURE_S, db=db)
+            warm.append(time.perf_counter() - t_w)
             truths.append(fr.attitude_mid)
             if i < peer_frames:
                 det = out.solution.detections
@@ -108,7 +113,8 @@ def bench_lis(sensor, *, pointings: int, rates, seed: int, peer_frames: int = 0,
         fixed = [s.solved and max(s.cross_boresight_arcsec, s.roll_arcsec) <= TOL_DEG * 3600
                  for s in scores]
         t = [s.t_solve_s for s in scores]
-        ours.append((rate, summ, float(np.mean(fixed)), float(np.percentile(t, 95))))
+        ours.append((rate, summ, float(np.mean(fixed)), float(np.percentile(t, 95)),
+                     float(np.median(warm))))
         if keep and peers:
             ours_ms = float(np.median(t[:len(keep)])) * 1e3
             for name, py in peers.items():
@@ -178,20 +184,23 @@ def run_section(opts: BenchOptions, sensor) -> list[Table]:
     main = Table(
         title=f"Lost in space, one frame ({n} random pointings per rate, 50 ms, default sensor)",
         columns=("rate °/s", "correct %", "wrong %", "gross %", "unsolved %",
-                 "correct % (≤0.1°)", "median solve ms", "p95 ms", "cross-bore ″", "roll ″",
+                 "correct % (≤0.1°)", "median solve ms", "p95 ms", "tables cached ms",
+                 "cross-bore ″", "roll ″",
                  "matched", "rate err °/s"),
         rows=tuple((r, _pct(s["correct"]), _pct(s["wrong"]), _pct(s["gross"]),
                     _pct(s["unsolved"]), _pct(fx), f"{s['t_solve_s'] * 1e3:.1f}",
-                    f"{p95 * 1e3:.1f}", s["cross_boresight_arcsec"], s["roll_arcsec"],
-                    s["stars_matched"], s["rate_err_deg_s"])
-                   for r, s, fx, p95 in ours),
-        formats=("g", "", "", "", "", "", "", "", ".1f", ".1f", ".0f", ".3f"),
+                    f"{p95 * 1e3:.1f}", f"{tw * 1e3:.1f}", s["cross_boresight_arcsec"],
+                    s["roll_arcsec"], s["stars_matched"], s["rate_err_deg_s"])
+                   for r, s, fx, p95, tw in ours),
+        formats=("g", "", "", "", "", "", "", "", "", ".1f", ".1f", ".0f", ".3f"),
         notes=("Correct: solved with the cross-boresight error ≤ 3·sqrt(σx² + σy²) and the "
                "roll error ≤ 3·σz of the solution's own covariance; wrong: solved and not "
                "correct; gross: wrong by more than 0.1°.  Solve time: `solve_image` wall "
                "time, blob + streak-field estimate + full-frame detection + identification "
-               "+ attitude, one process, OpenCV on one thread.  Errors: medians of the "
-               "solved frames.  Targets: correct ≥ 99.5 % at 0-5 °/s, ≥ 99 % at 10 °/s, "
+               "+ attitude, one process, OpenCV on one thread; a new rate's detector filter "
+               "tables are built in it (`extract.fullframe`, cached per streak); 'tables "
+               "cached': the same frame solved again (a steady rate).  Errors: medians of the "
+               "solved frames; rate error: |ω̂ ∓ ω| (the image gives ω up to sign).  Targets: correct ≥ 99.5 % at 0-5 °/s, ≥ 99 % at 10 °/s, "
                "wrong ≤ 0.1 %, median ≤ 15 ms.",
                "Pattern database: " + ", ".join(f"{k} {v:.1f} s" for k, v in builds.items())))
     tables = [main]

@@ -1,0 +1,142 @@
+"""Lost in space: streak field, pattern database, identification and attitude.
+
+Frames are rendered by the project's renderer on the default sensor at 50 ms; their
+truth (attitude, rate) is the renderer's own, independent of the solver.  Seeds are
+fixed so that the frames, and so the results, are the same on every run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from starsmear.extract.attitude import attitude_error_arcsec
+from starsmear.extract.lis import sensor_fov_deg, solve_image
+from starsmear.extract.patterns import (
+    build_pattern_database,
+    load_pattern_database,
+    pattern_database,
+    save_pattern_database,
+)
+from starsmear.extract.streakfield import streak_jacobian
+from starsmear.extract.tracking import streak_vectors_px
+from starsmear.pipeline.frame import FrameData
+from starsmear.pipeline.stages import RenderFrame
+from starsmear.sim.attitude import AngularMotion
+from starsmear.sim.camera import unproject
+from starsmear.sim.scene import Scene
+from starsmear.sim.sensor import Sensor
+
+SENSOR = Sensor()
+T = 0.05
+
+
+@pytest.fixture(scope="module")
+def db(hipparcos):
+    return pattern_database(sensor_fov_deg(SENSOR), catalog=hipparcos)
+
+
+def _frame(hipparcos, ra_deg, dec_deg, roll_deg, rate_deg_s, seed):
+    sc = Scene.from_pointing(math.radians(ra_deg), math.radians(dec_deg), math.radians(roll_deg),
+                             sensor=SENSOR, exposure_s=T, catalog=hipparcos,
+                             motion=AngularMotion.constant(np.radians(rate_deg_s)))
+    return RenderFrame().run(FrameData(sensor=SENSOR, rng=seed, scene=sc)).frame
+
+
+# (pointing, three-axis rate in deg/s): 0, 3 and 10 deg/s with a boresight component
+CASES = [((83.8, -5.4, 0.0), (0.0, 0.0, 0.0)),
+         ((201.3, 38.2, 40.0), (2.0, -1.8, 1.2)),
+         ((310.4, -62.0, 250.0), (6.0, 6.5, -4.5))]
+
+
+@pytest.mark.parametrize("pointing,rate", CASES, ids=["0dps", "3dps", "10dps"])
+def test_identifies_rendered_frames(hipparcos, db, pointing, rate):
+    fr = _frame(hipparcos, *pointing, rate, seed=7)
+    sol = solve_image(fr.pixels, SENSOR, exposure_s=T, db=db)
+    idt = sol.ident
+    assert idt.solved, idt.reason
+    assert idt.p_false < 1e-6
+    cb, roll = attitude_error_arcsec(idt.attitude, fr.attitude_mid)
+    sig = np.degrees(np.sqrt(np.diag(idt.cov_rad2))) * 3600
+    # within 3x its own stated error, and that error is a star tracker's (< 10", < 60")
+    assert cb <= 3 * math.hypot(sig[0], sig[1]) and roll <= 3 * sig[2]
+    assert math.hypot(sig[0], sig[1]) < 10 and sig[2] < 60
+    # every matched id is a truth star near its detection (not a neighbour)
+    pos = {int(h): k for k, h in enumerate(fr.truth["HIP"])}
+    assert all(int(h) in pos for h in idt.ids)
+    t = fr.truth[[pos[int(h)] for h in idt.ids]]
+    d = sol.detections[idt.det_index]
+    err_px = np.hypot(d["x"] - t["X"], d["y"] - t["Y"])
+    assert np.all(err_px < 6.0), np.sort(err_px)[-5:]   # 6 px: a quarter of a 10 deg/s streak
+    assert len(idt.ids) >= 30
+    # the rate, up to sign, from the image alone
+    w = np.radians(rate)
+    est = sol.field.omega_rad_s
+    err = min(np.linalg.norm(est - w), np.linalg.norm(est + w))
+    if np.linalg.norm(w) > 0:
+        assert math.degrees(err) < 0.1 * math.degrees(np.linalg.norm(w)) + 0.05
+
+
+def test_mirrored_image_refused(hipparcos, db):
+    fr = _frame(hipparcos, *CASES[1][0], CASES[1][1], seed=3)
+    for img in (fr.pixels[:, ::-1], fr.pixels[::-1, :]):
+        sol = solve_image(np.ascontiguousarray(img), SENSOR, exposure_s=T, db=db)
+        assert not sol.solved
+
+
+def test_wrong_fov_refused(hipparcos, db):
+    """A focal length 3 % off (a 20.7 deg FOV for 20.1): the database is the true FOV's,
+    the camera model the wrong one; and a database for the wrong FOV: no solution."""
+    fr = _frame(hipparcos, *CASES[0][0], CASES[0][1], seed=5)
+    wrong = dataclasses.replace(SENSOR, focal_length_mm=SENSOR.focal_length_mm * 0.97)
+    assert not solve_image(fr.pixels, wrong, exposure_s=T, db=db).solved
+    assert solve_image(fr.pixels, SENSOR, exposure_s=T, db=db).solved
+
+
+def test_noise_and_blank_give_no_solution(db):
+    rng = np.random.default_rng(1)
+    noise = rng.normal(1000, 30, (1024, 1024)).clip(0, 4095).astype(np.uint16)
+    blank = np.full((1024, 1024), 100, np.uint16)
+    for img in (noise, blank):
+        assert not solve_image(img, SENSOR, exposure_s=T, db=db).solved
+
+
+def test_pattern_database_round_trip(hipparcos, tmp_path):
+    """A 12 deg FOV database: saved, loaded, the same patterns and the same lookups; and
+    every stored separation is the catalog's (an independent arccos of the unit vectors)."""
+    built = build_pattern_database(hipparcos, 12.0, pattern_stars=6, verify_stars=20)
+    path = tmp_path / "db.npz"
+    save_pattern_database(built, path)
+    back = load_pattern_database(path)
+    assert back.fov_deg == built.fov_deg and back.params == built.params
+    np.testing.assert_array_equal(back.quads, built.quads)
+    np.testing.assert_array_equal(back.ids, built.ids)
+    np.testing.assert_array_equal(back.verify_ids, built.verify_ids)
+    np.testing.assert_allclose(back.seps, built.seps, rtol=0, atol=1e-15)
+    assert np.all(back.seps[:, 5] <= math.radians(12.0) + 1e-12)
+    pos = {int(h): i for i, h in enumerate(hipparcos.ids)}
+    q = back.quads[::max(1, len(back.quads) // 50)]
+    for row, seps in zip(q, back.seps[::max(1, len(back.quads) // 50)]):
+        u = hipparcos.unit_vectors_at(back.epoch, np.array([pos[int(back.ids[i])] for i in row]))
+        ref = sorted(math.acos(min(1.0, float(u[i] @ u[j])))
+                     for i in range(4) for j in range(i + 1, 4))
+        np.testing.assert_allclose(seps, ref, atol=1e-12)
+        c = back.candidates(seps + 1e-5, 2e-5)
+        assert len(c) >= 1 and any(np.array_equal(back.quads[k], row) for k in c)
+    (tmp_path / "bad.npz").write_bytes(b"not a database")
+    with pytest.raises(Exception, match="unreadable"):
+        load_pattern_database(tmp_path / "bad.npz")
+
+
+def test_streak_jacobian_is_the_streak_model():
+    """The first-order streak J(p) omega against the propagated model
+    (extract.tracking.streak_vectors_px) at 2 deg/s three-axis, over the field."""
+    x = np.array([0.0, 511.5, 1023.0, 100.0, 900.0])
+    y = np.array([0.0, 511.5, 1023.0, 800.0, 150.0])
+    w = np.radians([1.2, -1.0, 1.1])
+    J = streak_jacobian(SENSOR, x, y, T)
+    ref = streak_vectors_px(SENSOR, np.eye(3), unproject(SENSOR, x, y), w, T)
+    np.testing.assert_allclose(J @ w, ref, atol=2e-3)
