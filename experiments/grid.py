@@ -134,7 +134,8 @@ class Grid:
             raise StarsmearError("grid: paper_exposures_ms must match exposures_ms")
         from ..extract.registry import METHODS
 
-        unknown = [m for m in self.methods if m not in METHODS]
+        # "lost_in_space": the frame solved from its pixels alone (experiments.runner)
+        unknown = [m for m in self.methods if m not in METHODS and m != "lost_in_space"]
         if unknown:
             raise StarsmearError(f"grid: unknown method(s) {unknown}; known: {sorted(METHODS)}")
         for name in ("sensor", "tracking"):

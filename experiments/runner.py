@@ -134,18 +134,56 @@ def grid_pipeline(grid: Grid, sensor=None) -> Pipeline:
                         st.Extract(grid.methods), st.Score(camera=_scoring_sensor(grid, sensor))])
 
 
+LIS_METHOD = "lost_in_space"
+
+
+def lis_pipeline() -> Pipeline:
+    """The stages of the grids' lost-in-space mode (method ``lost_in_space``): the whole
+    frame rendered, then solved from its pixels alone and scored (:mod:`pipeline.lis`)."""
+    from ..pipeline import stages as st
+    from ..pipeline.lis import LostInSpace, ScoreLis
+
+    return st.Pipeline([st.RenderFrame(), LostInSpace(), ScoreLis()])
+
+
+def lis_frame_score(s) -> FrameScore:
+    """A lost-in-space score in the sweeps' per-frame schema: one "guide star" per frame,
+    extracted = solved, correct = within 3x its stated error, false = wrong; the attitude
+    errors of a solved frame (NaN unsolved); the time is the solve's, detection included."""
+    return FrameScore(method=LIS_METHOD, n_guide=1, n_extracted=int(s.solved),
+                      n_correct=int(s.correct), err_arcsec=float("nan"),
+                      err_clean_arcsec=float("nan"), star_err_px=np.zeros(0),
+                      cross_boresight_arcsec=s.cross_boresight_arcsec, roll_arcsec=s.roll_arcsec,
+                      time_s=s.t_solve_s)
+
+
 def run_chunk(grid_map: dict, cond_index: int, frame_start: int, frame_stop: int) -> list[dict]:
-    """Per-frame, per-method records of frames [start, stop) of one condition."""
+    """Per-frame, per-method records of frames [start, stop) of one condition.
+
+    The method ``lost_in_space`` renders the whole frame with its own randomness (the
+    window methods' records are those of a grid without it) and solves it
+    (:func:`lis_pipeline`, :func:`lis_frame_score`).
+    """
     _tune_allocator()
     full = Grid(**grid_map)
     cond = full.conditions()[cond_index]
     grid = full.for_condition(cond)  # the condition's sensor and tracking
     sensor = grid.make_sensor()
-    pipe = grid_pipeline(grid, sensor)
+    window_methods = tuple(m for m in grid.methods if m != LIS_METHOD)
+    pipe = grid_pipeline(dataclasses.replace(grid, methods=window_methods), sensor) \
+        if window_methods else None
+    lis = lis_pipeline() if LIS_METHOD in grid.methods else None
     records = []
     for k in range(frame_start, frame_stop):
-        out = pipe.run(frame_input(grid, cond, k, sensor=sensor))
-        records += [{"cond": cond_index, "frame": k, **s.to_record()} for s in out.scores]
+        data = frame_input(grid, cond, k, sensor=sensor)
+        if pipe is not None:
+            out = pipe.run(data)
+            records += [{"cond": cond_index, "frame": k, **s.to_record()} for s in out.scores]
+        if lis is not None:
+            rng = np.random.default_rng(condition_seed(grid.seed, cond.key, k, LIS_METHOD))
+            out = lis.run(dataclasses.replace(data, rng=rng))
+            records.append({"cond": cond_index, "frame": k,
+                            **lis_frame_score(out.scores[0]).to_record()})
     return records
 
 
