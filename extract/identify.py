@@ -102,7 +102,8 @@ class Identification:
 
 def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, *,
                       xy: np.ndarray | None = None, cov_px: np.ndarray | None = None,
-                      sensor: Sensor | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+                      sensor: Sensor | None = None, along: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, float]:
     """Weighted attitude and its covariance from matched star vectors.
 
     Weighted Wahba (SVD) with w_i = 1 / sigma_i^2 and Shuster's covariance; with the
@@ -110,8 +111,12 @@ def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, 
     ``sensor``, then two Gauss-Newton steps on the pixel residuals weighted by those
     covariances (a streak's centroid is less certain along it than across), the
     covariance the inverse of their Fisher matrix (the rotation's pixel Jacobian is
-    :func:`extract.streakfield.streak_jacobian` with a unit time).  Either covariance is
-    scaled by the reduced chi^2 of the residuals when that exceeds 1.
+    :func:`extract.streakfield.streak_jacobian` with a unit time).  With the streaks'
+    unit directions ``along`` (n, 2), the residuals along and across them are scaled
+    separately: each component's covariance by its own reduced chi^2 when that exceeds
+    1 (a streak's position is less certain along it than any model of ours says), and
+    the fit repeated with those weights.  Otherwise the covariance is scaled by the
+    reduced chi^2 of the residuals when that exceeds 1.
 
     Returns the attitude (3, 3), its covariance (3, 3) rad^2 about the sensor axes, and
     the rms angular residual (rad).
@@ -124,8 +129,9 @@ def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, 
 
         from .streakfield import streak_jacobian
 
-        Rinv = np.linalg.inv(cov_px)
-        for _ in range(2):
+        R = np.array(cov_px, dtype=float)
+        for it in range(4 if along is not None else 2):
+            Rinv = np.linalg.inv(R)
             px, py = project(sensor, ref @ C.T)
             r = xy - np.stack([px, py], axis=1)
             J = streak_jacobian(sensor, px, py, 1.0)              # px per rad of rotation
@@ -134,6 +140,19 @@ def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, 
             g = np.einsum("nil,nl->i", JR, r)
             d = np.linalg.solve(F, g)
             C = Rotation.from_rotvec(-d).as_matrix() @ C
+            if along is not None and it >= 1 and len(body) >= 6:
+                # the residuals' own scale along and across the streaks
+                px, py = project(sensor, ref @ C.T)
+                r = xy - np.stack([px, py], axis=1)
+                u = np.asarray(along, float)
+                v = np.stack([-u[:, 1], u[:, 0]], axis=1)
+                ra, rc = np.sum(r * u, axis=1), np.sum(r * v, axis=1)
+                va = np.einsum("ni,nij,nj->n", u, R, u)
+                vc = np.einsum("ni,nij,nj->n", v, R, v)
+                ka = max(1.0, float(np.sum(ra * ra / va)) / (len(body) - 1.5))
+                kc = max(1.0, float(np.sum(rc * rc / vc)) / (len(body) - 1.5))
+                R = R + (ka - 1) * va[:, None, None] * np.einsum("ni,nj->nij", u, u) \
+                    + (kc - 1) * vc[:, None, None] * np.einsum("ni,nj->nij", v, v)
         px, py = project(sensor, ref @ C.T)
         r = xy - np.stack([px, py], axis=1)
         J = streak_jacobian(sensor, px, py, 1.0)
@@ -181,7 +200,8 @@ def _verify(C: np.ndarray, db: PatternDatabase, sensor: Sensor, tree: cKDTree, n
 
 def identify(x: np.ndarray, y: np.ndarray, brightness: np.ndarray, sigma_px: np.ndarray,
              sensor: Sensor, db: PatternDatabase, *, config: IdentifyConfig | None = None,
-             catalog_u=None, cov_px: np.ndarray | None = None) -> Identification:
+             catalog_u=None, cov_px: np.ndarray | None = None,
+             along: np.ndarray | None = None) -> Identification:
     """Identify the stars of one image (see the module docstring).
 
     Parameters
@@ -195,6 +215,8 @@ def identify(x: np.ndarray, y: np.ndarray, brightness: np.ndarray, sigma_px: np.
     cov_px : (n, 2, 2) array, optional
         Their centroid covariance (px^2), for the attitude's final weighted fit and its
         covariance (:func:`weighted_attitude`).
+    along : (n, 2) array, optional
+        Their streaks' unit directions (:func:`weighted_attitude`).
     sensor : Sensor
         The camera model.
     db : PatternDatabase
@@ -257,7 +279,7 @@ def identify(x: np.ndarray, y: np.ndarray, brightness: np.ndarray, sigma_px: np.
                 det = np.concatenate([top[q], dj])
                 ids = np.concatenate([pat_ids, db.verify_ids[vi]])
                 return _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius,
-                               p, trials, catalog_u, np.stack([x, y], axis=1), cov_px)
+                               p, trials, catalog_u, np.stack([x, y], axis=1), cov_px, along)
             if trials >= cfg.max_candidates or time.perf_counter() - t0 > t_lim:
                 return Identification(solved=False, p_false=best_p, n_candidates=trials,
                                       reason=f"no verified match in {trials} candidates")
@@ -283,7 +305,7 @@ def _plate_scale(C, body, ref, sensor) -> tuple[float, float]:
 
 
 def _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius, p, trials,
-            catalog_u, xy, cov_px) -> Identification:
+            catalog_u, xy, cov_px, along) -> Identification:
     """Weighted attitude of the matched stars; all detections matched again, twice."""
     pix = 1.0 / sensor.focal_length_px
     sig = np.asarray(sigma_px, float) * pix
@@ -306,7 +328,8 @@ def _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius, p, t
             break
         det, ids = dj, db.verify_ids[vi]
     C, P, rms = weighted_attitude(b_all[det], ref_of(ids), sig[det], xy=xy[det],
-                                  cov_px=None if cov_px is None else cov_px[det], sensor=sensor)
+                                  cov_px=None if cov_px is None else cov_px[det], sensor=sensor,
+                                  along=None if along is None else along[det])
     scale, s_sig = _plate_scale(C, b_all[det], ref_of(ids), sensor)
     if abs(scale - 1.0) > max(5.0 * s_sig, cfg.max_scale_error):
         return Identification(solved=False, p_false=p, n_candidates=trials,

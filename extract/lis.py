@@ -32,7 +32,7 @@ from .detections import empty_detections
 from .fullframe import FullFrameConfig, detect_streaks
 from .identify import Identification, IdentifyConfig, identify
 from .patterns import PatternDatabase, pattern_database
-from .streakfield import StreakField, estimate_streak_field, find_blobs
+from .streakfield import StreakField, estimate_streak_field, find_blobs, refine_along
 
 __all__ = ["LisSolution", "solve_image", "sensor_fov_deg", "detection_sigma_px",
            "catalog_positions", "detection_cov_px", "dither_if_quantised"]
@@ -102,7 +102,7 @@ def catalog_positions(epoch: str | None, catalog=None):
 
 
 def detection_cov_px(det: np.ndarray, sensor: Sensor, sf: StreakField, blur: np.ndarray,
-                     sigma_px: np.ndarray) -> np.ndarray:
+                     sigma_px: np.ndarray, *, refined: np.ndarray | None = None) -> np.ndarray:
     """Centroid covariances (n, 2, 2) px^2: ``sigma_px`` across the local streak, and along
     it that plus the template mismatch.
 
@@ -110,7 +110,7 @@ def detection_cov_px(det: np.ndarray, sensor: Sensor, sf: StreakField, blur: np.
     the field's own streak b(p) differs from it (a boresight rate), the correlation of
     two segments of different length has a flat top |b(p) - b_0| long, and the peak
     lies anywhere on it: a uniform error of that width, variance |b(p) - b_0|^2 / 12,
-    along the streak.
+    along the streak; a star ``refined`` along its own streak has no such term.
     """
     n = len(det)
     s2 = np.square(sigma_px)
@@ -120,6 +120,8 @@ def detection_cov_px(det: np.ndarray, sensor: Sensor, sf: StreakField, blur: np.
     Lb = np.linalg.norm(b, axis=1)
     u = np.where(Lb[:, None] > 1e-9, b / np.maximum(Lb, 1e-9)[:, None], np.array([1.0, 0.0]))
     mis2 = np.sum(np.square(b - blur[None]), axis=1) / 12.0
+    if refined is not None:
+        mis2 = np.where(refined, 0.0, mis2)
     return (s2[:, None, None] * np.eye(2)[None]
             + mis2[:, None, None] * np.einsum("ni,nj->nij", u, u))
 
@@ -143,7 +145,8 @@ def dither_if_quantised(image: np.ndarray) -> np.ndarray:
 
 def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
                 db: PatternDatabase | None = None, config: IdentifyConfig | None = None,
-                detector: FullFrameConfig | None = None, catalog_u=None) -> LisSolution:
+                detector: FullFrameConfig | None = None, catalog_u=None,
+                refine: bool = True) -> LisSolution:
     """Lost-in-space solution of one frame (see the module docstring).
 
     Parameters
@@ -160,6 +163,9 @@ def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
     config, detector : the identification's and the detector's parameters
     catalog_u : callable, optional
         ``ids -> (k, 3)`` catalog unit vectors at the image's epoch.
+    refine : bool
+        Move each centroid along its own streak to its matched filter's peak
+        (:func:`extract.streakfield.refine_along`).
     """
     t0 = time.perf_counter()
     if db is None:
@@ -176,9 +182,20 @@ def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
     t1 = time.perf_counter()
     L = float(math.hypot(*blur))
     sig = detection_sigma_px(det, sensor, L)
-    cov = detection_cov_px(det, sensor, sf, blur, sig)
+    if refine and len(det):
+        det = det.copy()
+        det["x"], det["y"], moved = refine_along(img, det["x"], det["y"], det["bkg"], sensor, sf)
+    else:
+        moved = np.zeros(len(det), bool)
+    cov = detection_cov_px(det, sensor, sf, blur, sig, refined=moved)
+    along = None
+    if sf.n_used and len(det):
+        b = sf.streak_at(sensor, det["x"], det["y"])
+        Lb = np.linalg.norm(b, axis=1)
+        if np.median(Lb) >= 2.0:          # streaks, not round spots: a direction per star
+            along = b / np.maximum(Lb, 1e-9)[:, None]
     ident = identify(det["x"], det["y"], det["flux"], sig, sensor, db, config=config,
-                     catalog_u=catalog_u, cov_px=cov)
+                     catalog_u=catalog_u, cov_px=cov, along=along)
     t2 = time.perf_counter()
     return LisSolution(field=sf, detections=det, sigma_px=sig, ident=ident, t_solve_s=t2 - t0,
                        t_detect_s=t1 - t0)

@@ -41,11 +41,13 @@ import cv2
 import numpy as np
 
 from ..sim.camera import project, unproject
+from ..sim.psf import trail_density
 from ..sim.sensor import Sensor
 from .fullframe import _background
 from .tracking import streak_vectors_px
 
-__all__ = ["StreakField", "Blobs", "find_blobs", "estimate_streak_field", "streak_jacobian"]
+__all__ = ["StreakField", "Blobs", "find_blobs", "estimate_streak_field", "streak_jacobian",
+           "refine_along"]
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -294,3 +296,67 @@ def estimate_streak_field(image: np.ndarray, sensor: Sensor, exposure_s: float, 
     rms = float(np.sqrt(np.mean(np.sum(res[k] ** 2, axis=1))))
     return StreakField(omega_rad_s=w, cov_rad2_s2=cov, exposure_s=T, boresight_px=bore,
                        n_blobs=nb, n_used=int(k.sum()), rms_px=rms)
+
+
+def refine_along(image: np.ndarray, x: np.ndarray, y: np.ndarray, bkg: np.ndarray,
+                 sensor: Sensor, field: StreakField, *, min_length_px: float = 3.0,
+                 search_px: float = 3.0, step_px: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """Centroids moved along their own streak to the peak of its matched filter.
+
+    The full-frame detector matches every star with one streak (the principal
+    point's); where the field's streak b(p) is longer or shorter, its response has a
+    flat top and the peak may lie anywhere on it.  Here each star's profile along its
+    own b(p) (bilinear samples every ``step_px``, summed across with the spot's
+    Gaussian weights, less the background ``bkg``) is correlated with the along-track
+    factor of the same streak (:func:`sim.psf.trail_density` on the line) over shifts
+    of +-``search_px``; the peak, refined by a parabola, moves the centroid.  Stars
+    with a streak shorter than ``min_length_px``, or whose peak is at the end of the
+    search, are left as they were.
+
+    Returns the new x, y and a mask of the stars moved.
+    """
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    n = len(x)
+    moved = np.zeros(n, bool)
+    if n == 0 or field.n_used == 0:
+        return x.copy(), y.copy(), moved
+    b = field.streak_at(sensor, x, y)
+    L = np.hypot(b[:, 0], b[:, 1])
+    use = np.flatnonzero(L >= min_length_px)
+    if not len(use):
+        return x.copy(), y.copy(), moved
+    b, L = b[use], L[use]
+    u = b / L[:, None]
+    v = np.stack([-u[:, 1], u[:, 0]], axis=1)
+    s = math.sqrt(sensor.psf_sigma_px ** 2 + 1.0 / 12.0)
+    half = float(L.max()) / 2 + 3 * s + search_px
+    t = np.arange(-half, half + 1e-9, step_px)
+    c = np.arange(-2.0, 2.5, 1.0)
+    wc = np.exp(-c * c / (2 * s * s))
+    X = x[use, None, None] + t[None, :, None] * u[:, None, None, 0] + c[None, None, :] * v[:, None, None, 0]
+    Y = y[use, None, None] + t[None, :, None] * u[:, None, None, 1] + c[None, None, :] * v[:, None, None, 1]
+    img = np.asarray(image, np.float32)
+    m = len(use)
+    S = cv2.remap(img, X.reshape(m * len(t), len(c)).astype(np.float32),
+                  Y.reshape(m * len(t), len(c)).astype(np.float32), cv2.INTER_LINEAR,
+                  borderMode=cv2.BORDER_REPLICATE).reshape(m, len(t), len(c))
+    P = (S - np.asarray(bkg, np.float32)[use, None, None]) @ wc             # (m, nt)
+    taus = np.arange(-search_px, search_px + 1e-9, step_px)
+    d = t[None, None, :] - taus[None, :, None]                            # (1, ntau, nt)
+    K = trail_density(d * u[:, None, None, 0], d * u[:, None, None, 1], b[:, None, None, :], s)
+    Cr = np.einsum("mkt,mt->mk", K, P)
+    k = np.argmax(Cr, axis=1)
+    inner = (k > 0) & (k < len(taus) - 1)
+    r = np.arange(m)
+    km = np.clip(k, 1, len(taus) - 2)
+    c0, c1, c2 = Cr[r, km - 1], Cr[r, km], Cr[r, km + 1]
+    den = c0 - 2 * c1 + c2
+    frac = np.where(den < 0, 0.5 * (c0 - c2) / np.where(den < 0, den, -1.0), 0.0)
+    tau = taus[km] + np.clip(frac, -0.5, 0.5) * step_px
+    ok = inner & (Cr[r, km] > 0)
+    xn, yn = x.copy(), y.copy()
+    xn[use[ok]] += tau[ok] * u[ok, 0]
+    yn[use[ok]] += tau[ok] * u[ok, 1]
+    moved[use[ok]] = True
+    return xn, yn, moved
