@@ -76,11 +76,13 @@ def local_brightest(u: np.ndarray, vmag: np.ndarray, radius_rad: float, k: int) 
 def _separations(u: np.ndarray, quads: np.ndarray) -> np.ndarray:
     """The six separations (rad) of each pattern (m, 4) of unit vectors ``u``, sorted (m, 6)."""
     pairs = ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
-    d = np.empty((len(quads), 6))
+    D = np.arccos(np.clip(u @ u.T, -1.0, 1.0))          # every pair of the stars once
+    q = np.asarray(quads, dtype=np.intp)
+    d = np.empty((len(q), 6))
     for c, (i, j) in enumerate(pairs):
-        dots = np.einsum("ij,ij->i", u[quads[:, i]], u[quads[:, j]])
-        d[:, c] = np.arccos(np.clip(dots, -1.0, 1.0))
-    return np.sort(d, axis=1)
+        d[:, c] = D[q[:, i], q[:, j]]
+    d.sort(axis=1)
+    return d
 
 
 def _quads(u: np.ndarray, max_sep_rad: float) -> np.ndarray:
@@ -156,7 +158,7 @@ class PatternDatabase:
         c6 = np.minimum((self.seps[:, 5] / cw).astype(np.int64), nb - 1)
         c5 = np.minimum((self.seps[:, 4] / cw).astype(np.int64), nb - 1)
         cell = c6 * nb + c5
-        order = np.argsort(cell, kind="stable")
+        order = np.argsort(cell)
         starts = np.searchsorted(cell[order], np.arange(nb * nb + 1))
         for name, val in (("_nb", nb), ("_cell", cw), ("_order", order), ("_starts", starts),
                           ("_vtree", cKDTree(self.verify_u))):
