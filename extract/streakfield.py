@@ -227,7 +227,7 @@ def _fit(J: np.ndarray, m: np.ndarray, wt: np.ndarray, w0: np.ndarray, outlier_p
 
 def estimate_streak_field(image: np.ndarray, sensor: Sensor, exposure_s: float, *,
                           blobs: Blobs | None = None, outlier_px: float = 3.0,
-                          max_fit_blobs: int = 60) -> StreakField:
+                          max_fit_blobs: int = 60, min_width_frac: float = 0.4) -> StreakField:
     """Estimate the body rate (up to sign) that smeared ``image`` (see the module docstring).
 
     Parameters
@@ -243,6 +243,9 @@ def estimate_streak_field(image: np.ndarray, sensor: Sensor, exposure_s: float, 
         Blobs whose streak vector disagrees with the fit by more are dropped.
     max_fit_blobs : int
         The brightest blobs that enter the fit.
+    min_width_frac : float
+        Blobs whose minor-axis variance is below this fraction of the spot's
+        (sigma^2 + 1/12) are not stars (hot pixels, cosmic-ray tracks) and do not enter.
     """
     if blobs is None:
         blobs, _, _ = find_blobs(image)
@@ -253,7 +256,13 @@ def estimate_streak_field(image: np.ndarray, sensor: Sensor, exposure_s: float, 
                        rms_px=math.nan)
     if nb < 3:
         return zero
-    b = Blobs(**{k: getattr(blobs, k)[:max_fit_blobs] for k in blobs.__dataclass_fields__})
+    # a star is at least as wide as the optics' spot: narrower blobs are hot pixels and
+    # cosmic-ray tracks (a single pixel, a one-pixel line), whatever their length
+    s2 = sensor.psf_sigma_px ** 2 + 1.0 / 12.0
+    wide = np.flatnonzero(blobs.var_minor >= min_width_frac * s2)[:max_fit_blobs]
+    b = Blobs(**{k: getattr(blobs, k)[wide] for k in blobs.__dataclass_fields__})
+    if len(b) < 3:
+        return zero
     m = b.axis * b.length_px[:, None]
     # weights: a blob's moments are noisier the fainter it is; saturating the weight
     # at SNR 50 keeps a few very bright (possibly saturated, blended) stars from ruling

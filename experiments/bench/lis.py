@@ -68,7 +68,11 @@ def bench_lis(sensor, *, pointings: int, rates, seed: int, peer_frames: int = 0,
 
     from ...catalog.hipparcos import cache_dir
     from ...extract.lis import sensor_fov_deg, solve_image
-    from ...extract.patterns import pattern_database
+    from ...extract.patterns import (
+        build_pattern_database,
+        load_pattern_database,
+        save_pattern_database,
+    )
     from ...pipeline.frame import FrameData
     from ...pipeline.lis import LostInSpace, ScoreLis, summarise_lis
     from ...pipeline.stages import Pipeline, RenderFrame
@@ -80,12 +84,16 @@ def bench_lis(sensor, *, pointings: int, rates, seed: int, peer_frames: int = 0,
     cv2.setNumThreads(1)
     peers = peers or {}
     cat = _catalog()
-    t0 = time.perf_counter()
-    db = pattern_database(sensor_fov_deg(sensor))
-    db_s = time.perf_counter() - t0
+    # the database built afresh (its build time), then read back as the cache would be
+    db = build_pattern_database(cat, sensor_fov_deg(sensor))
+    with tempfile.TemporaryDirectory() as tmp:
+        save_pattern_database(db, Path(tmp) / "db.npz")
+        t0 = time.perf_counter()
+        db = load_pattern_database(Path(tmp) / "db.npz")
+        db_s = time.perf_counter() - t0
     render = Pipeline([RenderFrame()])
     solve = Pipeline([LostInSpace(db=db), ScoreLis()], given=("frame", "sensor", "rng"))
-    ours, peer_rows, builds = [], [], {"ours (load or build)": db_s, "ours (build)": db.build_s}
+    ours, peer_rows, builds = [], [], {"ours: built": db.build_s, "ours: read back": db_s}
     fov_h = math.degrees(2 * math.atan(sensor.width_px / 2 / sensor.focal_length_px))
     for ri, rate in enumerate(rates):
         scores, truths, keep, warm = [], [], [], []
@@ -119,7 +127,7 @@ def bench_lis(sensor, *, pointings: int, rates, seed: int, peer_frames: int = 0,
             ours_ms = float(np.median(t[:len(keep)])) * 1e3
             for name, py in peers.items():
                 recs, b = _run_peer(name, py, keep, fov_h, cache_dir() / "peers")
-                builds[name] = b
+                builds[name] = max(builds.get(name, 0.0), b)   # the first call builds
                 for mode in ("own", "ours"):
                     rr = [r for r in recs if r["mode"] == mode]
                     ok = wrong = 0
@@ -134,6 +142,40 @@ def bench_lis(sensor, *, pointings: int, rates, seed: int, peer_frames: int = 0,
                                       float(np.median([r["t_ms"] for r in rr])), ours_ms,
                                       _statuses(rr)))
     return ours, peer_rows, builds
+
+
+#: the robustness rows' detector: hot pixels and cosmic rays (10x a LEO rate) added
+HOSTILE = {"hot_pixel_fraction": 2e-4, "cosmic_rate_per_cm2_s": 50.0}
+
+
+def bench_hostile(sensor, *, pointings: int, rate: float, seed: int) -> dict:
+    """Ours at ``rate`` on a detector with :data:`HOSTILE` false sources (same stages)."""
+    import dataclasses
+
+    from ...extract.lis import sensor_fov_deg
+    from ...extract.patterns import pattern_database
+    from ...pipeline.frame import FrameData
+    from ...pipeline.lis import LostInSpace, ScoreLis, summarise_lis
+    from ...pipeline.stages import Pipeline, RenderFrame
+    from ...sim.attitude import AngularMotion
+    from ...sim.scene import Scene
+    from ..runner import _catalog
+    from ._common import frame_data
+
+    hs = dataclasses.replace(sensor, **HOSTILE)
+    cat = _catalog()
+    db = pattern_database(sensor_fov_deg(hs))
+    render = Pipeline([RenderFrame()])
+    solve = Pipeline([LostInSpace(db=db), ScoreLis()], given=("frame", "sensor", "rng"))
+    scores = []
+    for i in range(pointings):
+        rng = np.random.default_rng([seed, 99, i])
+        (ra, dec, roll), w = random_pointing(rng, rate)
+        sc = Scene.from_pointing(ra, dec, roll, sensor=hs, exposure_s=EXPOSURE_S,
+                                 motion=AngularMotion.constant(w), catalog=cat)
+        fr = render.run(frame_data(hs, sc, rng)).frame
+        scores.append(solve.run(FrameData(sensor=hs, frame=fr)).scores[0])
+    return summarise_lis(scores)
 
 
 def _statuses(recs) -> str:
@@ -181,6 +223,9 @@ def run_section(opts: BenchOptions, sensor) -> list[Table]:
     ours, peer_rows, builds = bench_lis(sensor, pointings=n, rates=opts.lis_rates,
                                         seed=opts.seed, peer_frames=pf if peers else 0,
                                         peers=peers, log=logging.getLogger(__name__))
+    nh = max(1, n // 5)
+    hostile = [(r, bench_hostile(sensor, pointings=nh, rate=r, seed=opts.seed))
+               for r in (0.0, 10.0)]
     main = Table(
         title=f"Lost in space, one frame ({n} random pointings per rate, 50 ms, default sensor)",
         columns=("rate °/s", "correct %", "wrong %", "gross %", "unsolved %",
@@ -203,7 +248,14 @@ def run_section(opts: BenchOptions, sensor) -> list[Table]:
                "solved frames; rate error: |ω̂ ∓ ω| (the image gives ω up to sign).  Targets: correct ≥ 99.5 % at 0-5 °/s, ≥ 99 % at 10 °/s, "
                "wrong ≤ 0.1 %, median ≤ 15 ms.",
                "Pattern database: " + ", ".join(f"{k} {v:.1f} s" for k, v in builds.items())))
-    tables = [main]
+    tables = [main, Table(
+        title=f"Lost in space with false sources ({nh} pointings per rate)",
+        columns=("rate °/s", "correct %", "wrong %", "gross %", "unsolved %", "median solve ms"),
+        rows=tuple((r, _pct(h["correct"]), _pct(h["wrong"]), _pct(h["gross"]),
+                    _pct(h["unsolved"]), f"{h['t_solve_s'] * 1e3:.1f}") for r, h in hostile),
+        notes=(f"The default sensor with {HOSTILE['hot_pixel_fraction']:g} of its pixels hot "
+               f"and {HOSTILE['cosmic_rate_per_cm2_s']:g} cosmic-ray hits per cm² per s "
+               "(about 8 tracks a 50 ms frame, 10x a LEO rate); other pointings (seed part 99).",))]
     if peer_rows:
         tables.append(Table(
             title="Peers on the same frames (first frames of each rate)",
