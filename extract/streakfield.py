@@ -264,9 +264,11 @@ def estimate_streak_field(image: np.ndarray, sensor: Sensor, exposure_s: float, 
     if len(b) < 3:
         return zero
     m = b.axis * b.length_px[:, None]
-    # weights: a blob's moments are noisier the fainter it is; saturating the weight
-    # at SNR 50 keeps a few very bright (possibly saturated, blended) stars from ruling
-    wt = np.clip(b.peak_snr, 0.0, 50.0) ** 2
+    # weights: a blob's moments are noisier the fainter it is; saturating the weight at
+    # a peak SNR of 15 (above it the moments' error is the model's, not the noise's) keeps
+    # a few very bright blobs -- saturated or blended stars, cosmic-ray tracks -- from
+    # ruling the fit and the choice between its starts
+    wt = np.clip(b.peak_snr, 0.0, 15.0) ** 2
     J = streak_jacobian(sensor, b.x, b.y, T)
     # starts: the mean axis tensor (a cross-boresight rate), and pure boresight
     # rotations of either sense at the median ratio of length to radius

@@ -140,3 +140,22 @@ def test_streak_jacobian_is_the_streak_model():
     J = streak_jacobian(SENSOR, x, y, T)
     ref = streak_vectors_px(SENSOR, np.eye(3), unproject(SENSOR, x, y), w, T)
     np.testing.assert_allclose(J @ w, ref, atol=2e-3)
+
+
+def test_false_sources_and_pipeline_stages(hipparcos, db):
+    """Hot pixels (2e-4 of the pixels) and cosmic rays (~8 tracks a frame) at 10 deg/s,
+    through the pipeline's stages render -> lost_in_space -> score_lis: correct."""
+    from starsmear.pipeline.lis import LostInSpace, ScoreLis
+    from starsmear.pipeline.stages import Pipeline
+
+    hostile = dataclasses.replace(SENSOR, hot_pixel_fraction=2e-4, cosmic_rate_per_cm2_s=50.0)
+    sc = Scene.from_pointing(math.radians(120.0), math.radians(15.0), 0.3, sensor=hostile,
+                             exposure_s=T, catalog=hipparcos,
+                             motion=AngularMotion.constant(np.radians([5.0, -7.0, 4.0])))
+    pipe = Pipeline([RenderFrame(), LostInSpace(db=db), ScoreLis()])
+    out = pipe.run(FrameData(sensor=hostile, rng=2, scene=sc))
+    s = out.scores[0]
+    assert s.solved and s.correct, s
+    assert out.solution.field.n_used >= 10
+    # more detections than stars: the false sources were there
+    assert s.stars_detected > s.stars_matched
