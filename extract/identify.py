@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.stats import binom
+from scipy.special import bdtrc
 
 from ..sim.camera import project, unproject
 from ..sim.sensor import Sensor
@@ -130,7 +130,7 @@ def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, 
         from .streakfield import streak_jacobian
 
         R = np.array(cov_px, dtype=float)
-        for it in range(4 if along is not None else 2):
+        for it in range(3 if along is not None else 2):
             Rinv = np.linalg.inv(R)
             px, py = project(sensor, ref @ C.T)
             r = xy - np.stack([px, py], axis=1)
@@ -194,7 +194,7 @@ def _verify(C: np.ndarray, db: PatternDatabase, sensor: Sensor, tree: cKDTree, n
     jj, first = np.unique(j[hit], return_index=True)
     m = len(jj)
     q = min(1.0, n_det * math.pi * match_px ** 2 / (sensor.width_px * sensor.height_px))
-    tail = float(binom.sf(m - 1, len(vi), q)) if m > 0 else 1.0
+    tail = float(bdtrc(m - 1, len(vi), q)) if m > 0 else 1.0    # P(X >= m), X ~ B(n, q)
     return j[hit][first], vi[hit][first], tail, len(vi)
 
 

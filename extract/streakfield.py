@@ -354,8 +354,12 @@ def refine_along(image: np.ndarray, x: np.ndarray, y: np.ndarray, bkg: np.ndarra
                   borderMode=cv2.BORDER_REPLICATE).reshape(m, len(t), len(c))
     P = (S - np.asarray(bkg, np.float32)[use, None, None]) @ wc             # (m, nt)
     taus = np.arange(-search_px, search_px + 1e-9, step_px)
-    d = t[None, None, :] - taus[None, :, None]                            # (1, ntau, nt)
-    K = trail_density(d * u[:, None, None, 0], d * u[:, None, None, 1], b[:, None, None, :], s)
+    nt, ntau = len(t), len(taus)
+    # t_j - tau_k lies on one lattice (both step_px apart): the template once per offset
+    q = np.arange(-(ntau - 1), nt)
+    dq = t[0] - taus[-1] + (q + ntau - 1) * step_px
+    A = trail_density(dq[None, :] * u[:, None, 0], dq[None, :] * u[:, None, 1], b[:, None, :], s)
+    K = A[:, np.arange(nt)[None, :] + (ntau - 1) - np.arange(ntau)[:, None]]   # (m, ntau, nt)
     Cr = np.einsum("mkt,mt->mk", K, P)
     k = np.argmax(Cr, axis=1)
     inner = (k > 0) & (k < len(taus) - 1)
