@@ -114,8 +114,8 @@ def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, 
     :func:`extract.streakfield.streak_jacobian` with a unit time).  With the streaks'
     unit directions ``along`` (n, 2), the residuals along and across them are scaled
     separately: each component's covariance by its own reduced chi^2 when that exceeds
-    1 (a streak's position is less certain along it than any model of ours says), and
-    the fit repeated with those weights.  Otherwise the covariance is scaled by the
+    1 (a streak's position is less certain along it than any model of ours says), the
+    stars then more than 4 sigma off left out, and the fit repeated with those weights.  Otherwise the covariance is scaled by the
     reduced chi^2 of the residuals when that exceeds 1.
 
     Returns the attitude (3, 3), its covariance (3, 3) rad^2 about the sensor axes, and
@@ -129,9 +129,11 @@ def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, 
 
         from .streakfield import streak_jacobian
 
-        R = np.array(cov_px, dtype=float)
-        for it in range(3 if along is not None else 2):
-            Rinv = np.linalg.inv(R)
+        R0 = np.array(cov_px, dtype=float)
+        R = R0.copy()
+        use = np.ones(len(body), bool)
+        for it in range(4 if along is not None else 2):
+            Rinv = np.linalg.inv(R) * use[:, None, None]     # outliers (below) weigh nothing
             px, py = project(sensor, ref @ C.T)
             r = xy - np.stack([px, py], axis=1)
             J = streak_jacobian(sensor, px, py, 1.0)              # px per rad of rotation
@@ -147,17 +149,26 @@ def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, 
                 u = np.asarray(along, float)
                 v = np.stack([-u[:, 1], u[:, 0]], axis=1)
                 ra, rc = np.sum(r * u, axis=1), np.sum(r * v, axis=1)
-                va = np.einsum("ni,nij,nj->n", u, R, u)
-                vc = np.einsum("ni,nij,nj->n", v, R, v)
-                ka = max(1.0, float(np.sum(ra * ra / va)) / (len(body) - 1.5))
-                kc = max(1.0, float(np.sum(rc * rc / vc)) / (len(body) - 1.5))
-                R = R + (ka - 1) * va[:, None, None] * np.einsum("ni,nj->nij", u, u) \
+                va = np.einsum("ni,nij,nj->n", u, R0, u)
+                vc = np.einsum("ni,nij,nj->n", v, R0, v)
+                k = max(1.5, float(use.sum()) - 1.5)
+                ka = max(1.0, float(np.sum((ra * ra / va)[use])) / k)
+                kc = max(1.0, float(np.sum((rc * rc / vc)[use])) / k)
+                R = R0 + (ka - 1) * va[:, None, None] * np.einsum("ni,nj->nij", u, u) \
                     + (kc - 1) * vc[:, None, None] * np.einsum("ni,nj->nij", v, v)
+                # a star 4 sigma off its catalog position (a blend, a cosmic-ray hit on it,
+                # a near neighbour matched instead) leaves the fit
+                d2 = ra * ra / (ka * va) + rc * rc / (kc * vc)
+                if it == 1:
+                    use = d2 <= 16.0
+                    if use.sum() < max(6, len(body) // 2):
+                        use = np.ones(len(body), bool)
         px, py = project(sensor, ref @ C.T)
         r = xy - np.stack([px, py], axis=1)
         J = streak_jacobian(sensor, px, py, 1.0)
+        Rinv = np.linalg.inv(R) * use[:, None, None]
         F = np.einsum("nki,nkl,nlj->ij", J, Rinv, J)
-        chi2 = float(np.einsum("ni,nij,nj->", r, Rinv, r)) / dof
+        chi2 = float(np.einsum("ni,nij,nj->", r, Rinv, r)) / max(1, 2 * int(use.sum()) - 3)
         P = np.linalg.inv(F)
     else:
         F = np.einsum("n,nij->ij", w, np.eye(3)[None] - np.einsum("ni,nj->nij", body, body))
