@@ -281,10 +281,10 @@ def pattern_database(fov_deg: float, *, catalog: StarTable | None = None,
     epoch = params.pop("epoch", DEFAULT_EPOCH)
     p = (params.get("pattern_stars", 10), params.get("verify_stars", 60),
          params.get("max_vmag", 9.0))
-    key = (id(catalog), fov_deg, p, epoch)
+    path = _cache_path(catalog, fov_deg, p, epoch)     # keyed by the catalog's content
+    key = (str(path), use_cache)
     if key in _MEMO:
         return _MEMO[key]
-    path = _cache_path(catalog, fov_deg, p, epoch)
     db = None
     if use_cache and path.exists():
         try:
