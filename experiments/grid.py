@@ -24,7 +24,8 @@ run on the same frames.  TOML keys (all optional but ``rates_deg_s``,
     model_scale_error_ppm = 0    # plate-scale error of the camera model used in scoring
     [sensor]                     # any Sensor field
     read_noise_e = 30
-    [tracking]                   # any field of extract.tracking's error model
+    [tracking]                   # any field of extract.tracking's error model and budget
+    [atmosphere]                 # a ground test: pointing and air (experiments.twin)
     [vary]                       # extra axes (a product with the others): any sensor or
     read_noise_e = [10, 20, 30]  # tracking field, or max_tracked, window_px, guide_mag_max,
     max_tracked = [8, 16]        # model_scale_error_ppm, frame_interval_ms
@@ -96,6 +97,7 @@ class Grid:
     sensor: dict = field(default_factory=dict)
     tracking: dict = field(default_factory=dict)
     model_scale_error_ppm: float = 0.0
+    atmosphere: dict = field(default_factory=dict)
     vary: dict = field(default_factory=dict)
     table: int | None = None
     sweep: str | None = None
@@ -143,6 +145,9 @@ class Grid:
         from ..sim.sensor import Sensor
 
         Sensor.from_mapping(self.sensor)  # validate now, with a clear message
+        from .twin import check_atmosphere
+
+        object.__setattr__(self, "atmosphere", check_atmosphere(self.atmosphere))
         self._check_vary()
         if not self.vary:
             self.tracking_config()  # [tracking] too (with extra axes: per combination)

@@ -81,6 +81,13 @@ def _catalog():
     return load_catalog()
 
 
+@lru_cache(maxsize=8)
+def _twin_start(table: tuple, omega: tuple, t_mid_s: float) -> np.ndarray:
+    from .twin import twin_attitude
+
+    return twin_attitude(dict(table), np.array(omega), t_mid_s)
+
+
 def start_pointing(seed: int) -> tuple[float, float, float]:
     """(ra, dec, roll) in radians of frame 0, uniform on the sky, from the seed alone."""
     rng = np.random.default_rng(condition_seed(seed, "pointing"))
@@ -98,7 +105,11 @@ def frame_input(grid: Grid, cond: Condition, k: int, *, sensor=None, catalog=Non
     sensor = sensor or grid.make_sensor()
     catalog = catalog if catalog is not None else _catalog()
     motion = AngularMotion.constant(cond.omega_rad_s())
-    C0 = attitude_from_radec_roll(*start_pointing(grid.seed))
+    if grid.atmosphere:  # a ground test: the pointing of experiments.twin
+        C0 = _twin_start(tuple(sorted(grid.atmosphere.items())), tuple(cond.omega_rad_s()),
+                         (grid.frames - 1) / 2 * grid.frame_interval_ms * 1e-3)
+    else:
+        C0 = attitude_from_radec_roll(*start_pointing(grid.seed))
     t_k = k * grid.frame_interval_ms * 1e-3
     C = propagate(C0, motion, t_k)
     # the catalog propagation takes the TT Julian year: frame 0's plus the elapsed seconds; the
@@ -128,10 +139,19 @@ def grid_pipeline(grid: Grid, sensor=None) -> Pipeline:
     """The stages a grid runs on every frame: guide -> track -> render_windows -> extract -> score."""
     from ..pipeline import stages as st
 
+    from .twin import make_atmosphere
+
     sensor = sensor or grid.make_sensor()
+    air = make_atmosphere(grid.atmosphere)
+    ground = []
+    if air is not None:
+        from ..pipeline.ground import AtmosphereStage
+
+        ground = [AtmosphereStage(air)]
     return st.Pipeline([st.GuideSelection(max_tracked=grid.max_tracked),
-                        st.Track(grid.tracking_config(), mode=grid.windows), st.RenderWindows(),
-                        st.Extract(grid.methods), st.Score(camera=_scoring_sensor(grid, sensor))])
+                        st.Track(grid.tracking_config(), mode=grid.windows), *ground,
+                        st.RenderWindows(), st.Extract(grid.methods),
+                        st.Score(camera=_scoring_sensor(grid, sensor))])
 
 
 def run_chunk(grid_map: dict, cond_index: int, frame_start: int, frame_stop: int) -> list[dict]:

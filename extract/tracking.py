@@ -23,6 +23,21 @@ systematic term), so the whole streak fits with 3-sigma margins.
 
 Windows that leave the detector are **dropped** (every window is N x N and
 the methods can batch); ``star_index`` says which guide stars were kept.
+
+Window budget (``max_windows``): a real tracker processes a limited number of
+windows per frame (its read-out and processing time per frame are fixed).  Of
+the guide stars whose window fits on the detector it opens at most
+``max_windows`` (0: every one), chosen by ``window_policy``:
+
+* ``"brightest"``: the brightest (the guide stars come brightest first);
+* ``"spread"``: spread over the field: the detector is cut into
+  ceil(sqrt(max_windows))^2 equal cells and the cells are visited in turn
+  (each round in the order of their brightest remaining star), each giving its
+  brightest remaining star, until the budget is spent.
+
+The stars the tracker is responsible for are ``n_assigned`` = min(budget,
+guide stars in the field): the extraction rate's denominator (a star whose
+window would leave the detector counts as not extracted).
 """
 
 from __future__ import annotations
@@ -38,7 +53,7 @@ from ..sim.attitude import AngularMotion, propagate
 from ..sim.camera import project
 from ..sim.sensor import Sensor
 
-__all__ = ["TrackingConfig", "TrackingWindows", "window_size_px", "plan_windows",
+__all__ = ["TrackingConfig", "TrackingWindows", "WINDOW_POLICIES", "budget_select", "window_size_px", "plan_windows",
            "cut_windows", "streak_vectors_px"]
 
 
@@ -58,6 +73,10 @@ class TrackingConfig:
         1-sigma per-axis white noise of the gyro rate measurement.
     gyro_bias_rad_s : (3,) tuple
         Constant gyro bias (rad/s).
+    max_windows : int
+        Window budget per frame (0: no limit); see the module docstring.
+    window_policy : {"brightest", "spread"}
+        Which guide stars get the windows of the budget.
     """
 
     window_px: int | None = None
@@ -65,6 +84,8 @@ class TrackingConfig:
     attitude_error_rad: float = math.radians(5.0 / 3600.0)
     gyro_noise_rad_s: float = math.radians(0.01)
     gyro_bias_rad_s: tuple = (0.0, 0.0, 0.0)
+    max_windows: int = 0
+    window_policy: str = "brightest"
     _bias: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -81,6 +102,44 @@ class TrackingConfig:
         if b.shape != (3,) or not np.all(np.isfinite(b)):
             raise StarsmearError("gyro_bias_rad_s needs three finite components")
         object.__setattr__(self, "_bias", b)
+        if (isinstance(self.max_windows, bool) or not isinstance(self.max_windows, int | float)
+                or int(self.max_windows) != self.max_windows or self.max_windows < 0):
+            raise StarsmearError(f"max_windows must be a whole number >= 0, got "
+                                 f"{self.max_windows!r}")
+        object.__setattr__(self, "max_windows", int(self.max_windows))
+        if self.window_policy not in WINDOW_POLICIES:
+            raise StarsmearError(f"window_policy must be one of {list(WINDOW_POLICIES)}, got "
+                                 f"{self.window_policy!r}")
+
+
+#: Which guide stars get the windows of a budget (see the module docstring).
+WINDOW_POLICIES = ("brightest", "spread")
+
+
+def budget_select(xy: np.ndarray, budget: int, policy: str, width_px: int,
+                  height_px: int) -> np.ndarray:
+    """Indices (ascending) of at most ``budget`` of the stars at ``xy`` (n, 2), given
+    brightest first, chosen by ``policy`` (0: all)."""
+    n = len(xy)
+    if not budget or n <= budget:
+        return np.arange(n)
+    if policy == "brightest":
+        return np.arange(budget)
+    k = math.ceil(math.sqrt(budget))
+    cx = np.clip((xy[:, 0] / width_px * k).astype(np.int64), 0, k - 1)
+    cy = np.clip((xy[:, 1] / height_px * k).astype(np.int64), 0, k - 1)
+    cells: dict[int, list[int]] = {}
+    for i, c in enumerate(cy * k + cx):  # each cell's stars, brightest first
+        cells.setdefault(int(c), []).append(i)
+    queues = list(cells.values())
+    chosen: list[int] = []
+    while len(chosen) < budget:
+        queues = sorted((q for q in queues if q), key=lambda q: q[0])
+        for q in queues:
+            chosen.append(q.pop(0))
+            if len(chosen) == budget:
+                break
+    return np.sort(np.array(chosen, dtype=np.int64))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -103,6 +162,8 @@ class TrackingWindows:
         Streak vectors end - start expected from the gyro rate (for FrameContext).
     omega_gyro_rad_s : (3,)
         The gyro-measured rate.
+    n_assigned : int
+        Guide stars the tracker is responsible for: min(budget, guide stars given).
     """
 
     window_px: int
@@ -112,6 +173,11 @@ class TrackingWindows:
     true_px: np.ndarray
     blur_px: np.ndarray
     omega_gyro_rad_s: np.ndarray
+    n_assigned: int = -1
+
+    def __post_init__(self) -> None:
+        if self.n_assigned < 0:
+            object.__setattr__(self, "n_assigned", len(self.star_index))
 
 
 def streak_vectors_px(sensor: Sensor, C_mid, stars_icrs, omega_rad_s, exposure_s: float) -> np.ndarray:
@@ -199,11 +265,14 @@ def plan_windows(C_mid, stars_icrs, sensor: Sensor, *, omega_rad_s, exposure_s: 
     inside = (np.all(np.isfinite(origins), axis=1) & (origins[:, 0] >= 0) & (origins[:, 1] >= 0)
               & (origins[:, 0] + N <= sensor.width_px) & (origins[:, 1] + N <= sensor.height_px))
     keep = np.flatnonzero(inside)
+    keep = keep[budget_select(centre[keep], config.max_windows, config.window_policy,
+                              sensor.width_px, sensor.height_px)]
+    n_assigned = min(config.max_windows, len(u)) if config.max_windows else len(u)
     C_gyro_mid = C_mid if mode == "truth" else C_pred
     blur = streak_vectors_px(sensor, C_gyro_mid, u[keep], w_gyro, exposure_s)
     return TrackingWindows(window_px=N, origins=origins[keep].astype(np.int64), star_index=keep,
                            centre_px=centre[keep], true_px=true_px[keep], blur_px=blur,
-                           omega_gyro_rad_s=w_gyro)
+                           omega_gyro_rad_s=w_gyro, n_assigned=n_assigned)
 
 
 def cut_windows(image: np.ndarray, origins: np.ndarray, window_px: int) -> np.ndarray:

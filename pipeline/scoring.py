@@ -10,9 +10,12 @@ Per frame (:func:`score_frame` -> :class:`FrameScore`):
   for N.)  Angles are computed as atan2(|a x b|, a . b), exact at all
   separations.
 * extraction rate = extracted / guide stars in the field (the paper's
-  definition, where any reported centroid counts), and beside it the
-  rate of *correct* extractions (centroid within ``correct_px`` of the
-  rendered truth) and of false ones.
+  definition, where any reported centroid counts; with a window budget, the
+  min(budget, guide stars in the field) the tracker is responsible for: a
+  guide star whose window would leave the detector counts as not extracted),
+  and beside it the rate over the windows opened, the rate of *correct*
+  extractions (centroid within ``correct_px`` of the rendered truth) and of
+  false ones.
 * per-star centroid errors against the rendered frame's truth, and the
   attitude from the extracted stars (Wahba / SVD) with its cross-boresight
   and roll errors.
@@ -70,7 +73,7 @@ class FrameScore:
     """
 
     method: str = ""
-    n_guide: int
+    n_guide: int  # guide stars in the field (the tracker's share of them with a budget)
     n_extracted: int
     n_correct: int
     err_arcsec: float  # eq (15); NaN when n_extracted < 2
@@ -80,10 +83,19 @@ class FrameScore:
     roll_arcsec: float
     time_s: float = float("nan")  # extraction wall time
     window_px: int = 0
+    n_windows: int = -1  # windows opened (-1: as many as n_guide)
+
+    def __post_init__(self) -> None:
+        if self.n_windows < 0:
+            object.__setattr__(self, "n_windows", self.n_guide)
 
     @property
     def rate(self) -> float:
         return self.n_extracted / self.n_guide if self.n_guide else float("nan")
+
+    @property
+    def window_rate(self) -> float:
+        return self.n_extracted / self.n_windows if self.n_windows else float("nan")
 
     @property
     def correct_rate(self) -> float:
@@ -130,7 +142,7 @@ class FrameScore:
 def score_frame(detections: np.ndarray, *, truth: np.ndarray, u_catalog: np.ndarray,
                 C_true: np.ndarray, sensor, camera_sensor=None, correct_px: float = 2.0,
                 method: str = "", time_s: float = float("nan"),
-                window_px: int = 0) -> FrameScore:
+                window_px: int = 0, n_guide: int | None = None) -> FrameScore:
     """Score the detections of one frame's guide-star windows.
 
     Parameters
@@ -149,9 +161,15 @@ def score_frame(detections: np.ndarray, *, truth: np.ndarray, u_catalog: np.ndar
     camera_sensor : Sensor, optional
         The camera model used to turn centroids into vectors (e.g. with a
         calibration error); default ``sensor``.
+    n_guide : int, optional
+        The extraction rate's denominator, the guide stars in the field (at least
+        the n windows); default n.
     """
     ok = np.asarray(detections["ok"], dtype=bool)
-    n_guide = len(ok)
+    n_windows = len(ok)
+    n_guide = n_windows if n_guide is None else int(n_guide)
+    if n_guide < n_windows:
+        raise ValueError(f"n_guide {n_guide} is below the {n_windows} windows scored")
     xs = np.asarray(detections["x"], dtype=float)[ok]
     ys = np.asarray(detections["y"], dtype=float)[ok]
     err_px = np.hypot(xs - np.asarray(truth["X"], dtype=float)[ok],
@@ -170,7 +188,7 @@ def score_frame(detections: np.ndarray, *, truth: np.ndarray, u_catalog: np.ndar
                       n_correct=int(np.sum(err_px <= correct_px)), err_arcsec=err,
                       err_clean_arcsec=clean, star_err_px=err_px,
                       cross_boresight_arcsec=float(cb), roll_arcsec=float(roll),
-                      time_s=float(time_s), window_px=int(window_px))
+                      time_s=float(time_s), window_px=int(window_px), n_windows=n_windows)
 
 
 # ---------------------------------------------------------------- reductions over frames
@@ -238,9 +256,12 @@ METRICS: tuple[Metric, ...] = (
                                                     _stat(lambda a: 3.0 * np.std(a)))),
            report=(Cell("Δθ mean (″)", ("err_mean_arcsec",)),
                    Cell("Δθ 3σ (″)", ("err_3sigma_arcsec",)))),
-    Metric("rate", "", "extraction rate: extracted / guide stars (the paper's gamma)",
+    Metric("rate", "", "extraction rate: extracted / guide stars in the field (the paper's gamma)",
            (Column("rate_mean", _mean, False), Column("rate_max", _stat(np.max), False),
             Column("rate_min", _stat(np.min), False)), report=(Cell("γ mean", ("rate_mean",), 3), Cell("γ min", ("rate_min",), 3))),
+    Metric("window_rate", "", "extracted / windows opened",
+           (Column("window_rate_mean", _mean, False), Column("window_rate_min", _stat(np.min), False)),
+           report=(Cell("γ windows mean / min", ("window_rate_mean", "window_rate_min"), 3),)),
     Metric("time_s", "s", "wall time of the extraction alone",
            (Column("time_100_frames_s", _stat(lambda a: 100.0 * np.sum(a) / len(a)),
                    finite_only=False),), report=(Cell("t/100 frames (s)", ("time_100_frames_s",), 3),)),
@@ -252,8 +273,10 @@ METRICS: tuple[Metric, ...] = (
            (Column("frames", lambda a: len(a), finite_only=False),)),
     Metric("no_error", "", "frames whose eq (15) is undefined (fewer than two stars)",
            (Column("frames_below_2_stars", np.sum, finite_only=False),)),
-    Metric("n_guide", "", "guide stars with an opened window",
+    Metric("n_guide", "", "guide stars in the field (the tracker's share with a window budget)",
            (Column("guide_stars_mean", _mean, False),), report=(Cell("guide stars", ("guide_stars_mean",), 1),)),
+    Metric("n_windows", "", "windows opened",
+           (Column("windows_mean", _mean, False),), report=(Cell("windows", ("windows_mean",), 1),)),
     Metric("star_err_px", "px", "per-star centroid error against the rendered truth",
            (Column("star_err_median_px", _stat(np.median)), Column("star_err_p68_px", _pct(68.27)),
             Column("star_err_p95_px", _pct(95)), Column("star_err_max_px", _stat(np.max)),

@@ -289,10 +289,14 @@ class Score:
     def run(self, data: FrameData) -> FrameData:
         w, guide = _need(data, "windows"), _need(data, "guide")
         u = guide.u_icrs[w.star_index]
+        # the denominator: the guide stars in the field, or the tracker's share of them
+        n_guide = data.plan.n_assigned if data.plan is not None else len(guide)
+        n_guide = max(n_guide, len(w))
         scores = tuple(
             score_frame(e.detections, truth=w.truth, u_catalog=u, C_true=data.attitude,
                         sensor=data.sensor, camera_sensor=self.camera, correct_px=self.correct_px,
-                        method=e.method, time_s=e.time_s, window_px=w.window_px)
+                        method=e.method, time_s=e.time_s, window_px=w.window_px,
+                        n_guide=n_guide)
             for e in data.extractions)
         return dataclasses.replace(data, scores=scores)
 
