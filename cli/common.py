@@ -60,7 +60,7 @@ def check_outputs_distinct(*pairs: tuple[str, object]) -> None:
 def load_sensor(path: str | None):
     from ..sim.sensor import Sensor
 
-    return Sensor() if path is None else Sensor.from_toml(path)
+    return Sensor.load(path)
 
 
 def add_pointing_arguments(p, *, required: bool = True) -> None:
@@ -72,8 +72,9 @@ def add_pointing_arguments(p, *, required: bool = True) -> None:
                    help="right-handed roll of the sensor about its boresight (deg; default 0)")
     p.add_argument("--epoch", default=None, metavar="ISO",
                    help="mid-exposure instant, ISO-8601 UTC (default 2021-07-31T16:00:00)")
-    p.add_argument("--sensor", default=None, metavar="SENSOR.toml",
-                   help="sensor parameters (TOML); default: the paper's Table 1 sensor")
+    p.add_argument("--sensor", default=None, metavar="NAME|SENSOR.toml",
+                   help="a shipped sensor (paper, global-shutter, has2-100ke) or a TOML file; "
+                        "default: the paper's sensor")
 
 
 # re-exported for the command modules: one checker of output paths

@@ -27,7 +27,8 @@ def add_arguments(p) -> None:
                    help="rate directions in the sensor x-y plane, deg from +x towards +y (default 30)")
     p.add_argument("--frames", type=int, default=None, help="frames per condition (default 100)")
     p.add_argument("--seed", type=int, default=None, help="seed of everything (default 0)")
-    p.add_argument("--sensor", metavar="SENSOR.toml", help="sensor parameters (TOML)")
+    p.add_argument("--sensor", metavar="NAME|SENSOR.toml",
+                   help="a shipped sensor (paper, global-shutter, has2-100ke) or a TOML file")
     p.add_argument("--vary", action="append", default=[], metavar="NAME=V1,V2,...",
                    help="an extra axis over any sensor field (read_noise_e, full_well_e, "
                         "row_readout_us, ...), tracking field (gyro_noise_rad_s, "
@@ -89,10 +90,11 @@ def build_grid(args):
     if args.seed is not None:
         data["seed"] = args.seed
     if args.sensor:
-        from ..sim.sensor import Sensor
+        from ..sim.sensor import Sensor, sensor_path
 
-        Sensor.from_toml(args.sensor)  # validate, with the sensor file's messages
-        s = read_toml(args.sensor, kind="sensor")
+        path = sensor_path(args.sensor)
+        Sensor.from_toml(path)  # validate, with the sensor file's messages
+        s = read_toml(path, kind="sensor")
         data["sensor"] = {**data.get("sensor", {}), **s.get("sensor", s)}
     for text in args.vary:
         name, values = _vary(text)

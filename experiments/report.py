@@ -58,7 +58,22 @@ def _ours_vs_simple(rows) -> str:
             f"is {s / m:.1f}× mlfit's and {s / k:.1f}× streak's ({s:.1f}″ vs {m:.1f}″ and {k:.1f}″)")
 
 
-def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed) -> None:
+def _ablation(rows: list[dict], frames: int) -> list[str]:
+    L = ["## Ablation: each effect off, one at a time (Table 5 / simple / 3.1 °/s / 50 ms)", "",
+         f"The headline cell, {frames} frames, the same frames in every row; Δ against the "
+         "twin's first row (paper: 10.14″, 3σ 4.48″, γ 0.97, min 0.91).", "",
+         "| effect switched off | how | Δθ mean (″) | Δ mean | Δθ 3σ (″) | Δ 3σ | γ mean | γ min |",
+         "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        L.append(f"| {r['label']} | {r['what'] or '—'} | {_f(r['err_mean_arcsec'])} | "
+                 f"{_f(r['d_err_mean_arcsec'])} | {_f(r['err_3sigma_arcsec'])} | "
+                 f"{_f(r['d_err_3sigma_arcsec'])} | {_f(r['rate_mean'], 3)} | "
+                 f"{_f(r['rate_min'], 3)} |")
+    return L + [""]
+
+
+def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed,
+                 ablation: list[dict] | None = None) -> None:
     L = ["# starsmear reproduction of Pan et al. (2022), Tables 2-7", "",
          f"{frames} frames per condition, seed {seed}. Every number below was measured in this "
          "run; the paper's values are from its Tables 2-7 (experiments/data/paper_tables.csv).", ""]
@@ -128,6 +143,8 @@ def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed) ->
         L += [f"5. **3 °/s, 50 ms: ≈10″ and 97 %** — ours: simple {s50['err_mean_arcsec']:.2f}″ and "
               f"{s50['rate_mean']:.3f}; traditional {t50['err_mean_arcsec']:.2f}″ and "
               f"{t50['rate_mean']:.3f} (paper 10.14″ / 0.97 and 18.09″ / 0.71).", ""]
+    if ablation:
+        L += _ablation(ablation, frames)
     # ---- extra methods
     cells = [c for m in METRICS for c in m.report]
     L += ["## All methods, including ours (not in tables.csv)", "",

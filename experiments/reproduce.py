@@ -49,7 +49,7 @@ def load_tables() -> dict[int, dict]:
     out = {}
     for t in range(2, 8):
         d = {**common, **_read_toml(f"table{t}.toml")}
-        for key in ("sensor", "tracking"):
+        for key in ("sensor", "tracking", "atmosphere"):
             d[key] = {**common.get(key, {}), **_read_toml(f"table{t}.toml").get(key, {})}
         out[t] = d
     return out
@@ -171,8 +171,12 @@ def _reproduce(out: Path, *, frames: int, seed: int, workers: int | None, resume
     plot_frame_errors(curves[2], out / "fig7.png",
                       title="Angular-distance error per frame, 3.1 °/s, three exposures "
                             "(cf. paper Fig. 7)")
+    from .ablation import HEADLINE, run_ablation
+
+    head = next(g for ts, g in grids if HEADLINE[0] in ts)
+    ablation = run_ablation(head, frames=frames)
     write_report(out / "report.md", paper=paper, ours=ours, group_rows=group_rows,
-                 grids=grids, frames=frames, seed=seed)
+                 grids=grids, frames=frames, seed=seed, ablation=ablation)
     return out
 
 

@@ -1,9 +1,17 @@
 """The star sensor: optics, detector and read-out, as one frozen dataclass.
 
-Defaults are the paper's Table 1 sensor (20 deg FOV, 1024 x 1024 px of 18 um,
-f = 51.957 mm, 25 um rms spot radius).  Parameters the paper does not give
-(aperture, QE, noise, ADC) default to documented values of a real
-18 um / 1024^2 star-tracker-class detector; see the README for the sources.
+Defaults are the paper's sensor as the reproduction reconstructs it: its Table 1
+(20 deg FOV, 1024 x 1024 px of 18 um, f = 51.957 mm, 25 um rms spot radius), and
+for what the paper does not give (aperture, QE, noise, ADC, read-out) documented
+values of a real 18 um / 1024^2 star-tracker-class detector (see the README),
+with the ADC gain of the reproduction's calibration (10.5 e-/DN) and the
+rolling-shutter row time of windowed tracking.  ``render`` + ``extract`` at the
+paper's conditions therefore see the sensor of ``starsmear reproduce``.
+
+Other sensors ship as TOML files in ``sim/sensors/`` and are selected by name
+(:func:`sensor_path`, :meth:`Sensor.load`): ``paper`` (these defaults),
+``global-shutter`` (no rolling shutter), ``has2-100ke`` (the detector's 100 ke-
+full well on the 12 bits, 24.4 e-/DN).
 
 Units are in the field names; change a sensor with ``dataclasses.replace``.
 """
@@ -18,7 +26,7 @@ from pathlib import Path
 
 from ..core.errors import StarsmearError
 
-__all__ = ["Sensor"]
+__all__ = ["Sensor", "sensor_path", "SENSOR_NAMES"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -114,7 +122,12 @@ class Sensor:
     rho_e_per_s_m2: float | None = None
     # detector and read-out: ON Semi / Cypress HAS2 (NOIH2SM1000A / CYIH1SM1000AA-HHCS)
     # datasheet figures at 25 C as recalled -- verify against the datasheet (see README note)
-    full_well_e: float = 100_000.0  # HAS2 full-well charge ~100 ke- (linear range)
+    # the charge Q on the 2^12 grey levels of eq (3): 43 ke-, i.e. an ADC gain of
+    # 10.5 e-/DN (CALIBRATED on the paper's headline cell, Table 5 / simple / 3.1 deg/s /
+    # 50 ms, to its extraction rate 0.97: the paper's false-star test works in grey levels;
+    # range 30-100 ke-, the camera's programmable gain up to the HAS2's ~100 ke- full well;
+    # experiments/calibrate.py).  Stars above 43 ke- in a pixel saturate at 4095 DN.
+    full_well_e: float = 43_000.0
     adc_bits: int = 12  # HAS2 on-chip ADC: 12 bit
     # black level: keeps the dark sky (~1.5 DN at 24 e-/DN) and its noise clear of the 0 DN
     # clip, as a star-tracker camera does (an assumption of ours; the paper is silent)
@@ -132,7 +145,12 @@ class Sensor:
     hot_pixel_e_per_s: float = 20_000.0
     # 0: the paper's data are a ground test (muons ~0.003 hits per 50 ms frame); ~5 in LEO
     cosmic_rate_per_cm2_s: float = 0.0
-    row_readout_us: float = 0.0
+    # rolling shutter of windowed tracking: the HAS2-class CMOS exposes and reads row by row;
+    # in tracking mode it reads only the rows of the windows (13 windows x ~30 rows of ~30 px
+    # at a ~10 MHz pixel rate plus ~1 us per row: ~2 ms from the first row to the last),
+    # i.e. ~2 us per detector row on average (a full-frame read-out, ~100 us per row, is not
+    # what a tracker does at 10 Hz).  An estimate from that arithmetic, not a datasheet value.
+    row_readout_us: float = 2.0
     fpn_seed: int = 0
 
     # ------------------------------------------------------------ validation
@@ -261,6 +279,12 @@ class Sensor:
         return cls(**kwargs)
 
     @classmethod
+    def load(cls, name_or_path: str | Path | None) -> Sensor:
+        """The sensor of a shipped name (:data:`SENSOR_NAMES`) or of a TOML file; None: the
+        defaults."""
+        return cls() if name_or_path is None else cls.from_toml(sensor_path(name_or_path))
+
+    @classmethod
     def from_toml(cls, path: str | Path) -> Sensor:
         """Load a sensor from a TOML file.
 
@@ -285,3 +309,23 @@ class Sensor:
     def to_mapping(self) -> dict:
         """The fields as a plain dict (None values dropped), e.g. for FITS headers."""
         return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+
+
+#: the sensors shipped in sim/sensors/ (``--sensor NAME``)
+SENSOR_NAMES = ("paper", "global-shutter", "has2-100ke")
+
+
+def sensor_path(name_or_path: str | Path) -> Path:
+    """The TOML file of a shipped sensor name, or the path given (a name is a word without a
+    path separator or a ``.toml`` suffix)."""
+    text = str(name_or_path)
+    if text.endswith(".toml") or "/" in text or "\\" in text or Path(text).exists():
+        return Path(text)
+    if text not in SENSOR_NAMES:
+        close = difflib.get_close_matches(text, SENSOR_NAMES, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise StarsmearError(f"unknown sensor {text!r}{hint}; shipped: {', '.join(SENSOR_NAMES)}, "
+                             "or a path to a SENSOR.toml file")
+    from importlib import resources
+
+    return Path(str(resources.files("starsmear.sim").joinpath(f"sensors/{text}.toml")))
