@@ -39,8 +39,8 @@ def add_arguments(p) -> None:
                    help="frames of the calibrated cell (default 40)")
     g.add_argument("--calibrate-q", default="36000,40000,44000,48000,100000", metavar="Q1,...",
                    help="ADC full-scale charges to scan (e-)")
-    g.add_argument("--calibrate-ppm", default="0,1700,1850", metavar="P1,...",
-                   help="plate-scale residuals to scan (ppm)")
+    g.add_argument("--calibrate-windows", default="10,13,16", metavar="N1,...",
+                   help="window budgets to scan")
     g.add_argument("--calibrate-workers", type=int, default=1, metavar="W",
                    help="workers of the calibration sweeps (default 1: in-process)")
 
@@ -78,7 +78,7 @@ def run(args) -> int:
         sweep_repeats=args.sweep_repeats, sweep_chunk_frames=args.sweep_chunk_frames,
         sweep_methods=tuple(m for m in args.sweep_methods.split(",") if m),
         calibrate_frames=args.calibrate_frames, calibrate_q_e=_list(args.calibrate_q),
-        calibrate_ppm=_list(args.calibrate_ppm), calibrate_workers=args.calibrate_workers)
+        calibrate_windows=_list(args.calibrate_windows, int), calibrate_workers=args.calibrate_workers)
     text = to_markdown(run_sections(sections, opts), opts)
     with atomic_write(args.output) as tmp:
         tmp.write_text(text)

@@ -46,10 +46,10 @@ ABLATIONS = (
     ("  refraction off", "no refraction (extinction, scintillation on)", _atm(refraction=False)),
     ("  scintillation off", "no scintillation", _atm(scintillation=False)),
     ("  extinction off", "no extinction", _atm(extinction_mag_per_airmass=0.0)),
-    ("quantisation fine", "16-bit ADC on the same full well (0.66 e-/DN, not 10.5)",
+    ("quantisation fine", "16-bit ADC on the same full well (0.69 e-/DN, not 11.0)",
      _sensor(adc_bits=16)),
     ("calibration off", "the datasheet's 100 ke- full well (24.4 e-/DN) instead of the "
-     "calibrated 43 ke-", _sensor(full_well_e=100_000.0)),
+     "calibrated 45 ke-", _sensor(full_well_e=100_000.0)),
 )
 
 

@@ -1,16 +1,18 @@
-"""The one calibration of the reproduction, re-runnable: Table 5 / simple / 3.1 deg/s / 50 ms.
+"""The two calibrations of the reproduction, re-runnable: Table 5 / simple / 3.1 deg/s / 50 ms.
 
 :func:`calibration_scan` scans the ADC full-scale charge Q (which sets the extraction rate
-through the paper's false-star test in grey levels) and then the plate-scale residual of
-the scoring camera model (which sets the error floor) on that single cell, and
-interpolates the values that give the paper's 0.97 and 10.14".  The chosen values live in
-experiments/paper_common.toml; every other cell of the reproduction is a prediction.
+through the paper's false-star test in grey levels) with the twin's window budget, and then
+the window budget (N of eq (15), which sets the error) at the Q interpolated to the
+paper's 0.97, on that single cell of the field-test twin, and interpolates the values that
+give the paper's 0.97 and 10.14".  The chosen values live in sim/sensor.py (Q) and
+experiments/paper_common.toml (the budget); every other cell of the reproduction is a
+prediction.
 
 This is an experiment, not a benchmark; the command line reaches it as an opt-in section of
 ``starsmear bench`` (it prints the two scans as Markdown tables)::
 
     starsmear bench --sections calibrate [--calibrate-frames 40]
-        [--calibrate-q 36000,40000,44000,48000,100000] [--calibrate-ppm 0,1700,1850]
+        [--calibrate-q 36000,40000,44000,48000,100000] [--calibrate-windows 10,13,16]
         [--calibrate-workers 1]
 
 Every cell is a real sweep (:func:`experiments.sweep.run_sweep`, the grid's pipeline).
@@ -34,7 +36,7 @@ PAPER_RATE, PAPER_ERR_ARCSEC = 0.97, 10.14
 ADC_LEVELS = 4096  # 12 bits: the gain is Q / 4096 e-/DN
 
 
-def _cell(q: float, ppm: float, frames: int, workers: int) -> dict:
+def _cell(q: float, windows: int, frames: int, workers: int) -> dict:
     from .grid import Grid
     from .reproduce import load_tables
     from .results_io import read_rows
@@ -44,8 +46,9 @@ def _cell(q: float, ppm: float, frames: int, workers: int) -> dict:
     grid = Grid(rates_deg_s=(3.1,), exposures_ms=(50.0,), methods=("simple",), frames=frames,
                 rate_axis_deg=tuple(t5["rate_axis_deg"]),
                 frame_interval_ms=t5["frame_interval_ms"],
-                sensor={**t5["sensor"], "full_well_e": q}, tracking=t5["tracking"],
-                model_scale_error_ppm=ppm)
+                sensor={**t5["sensor"], "full_well_e": q},
+                tracking={**t5["tracking"], "max_windows": int(windows)},
+                atmosphere=t5["atmosphere"], model_scale_error_ppm=t5["model_scale_error_ppm"])
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "c.csv"
         run_sweep(grid, out, workers=workers, progress=False)
@@ -62,37 +65,41 @@ def _interp(x, y, target) -> float:
 class CalibrationScan:
     """The two scans and the interpolated values.
 
-    q_rows : (Q e-, gain e-/DN, mean extraction rate, mean error arcsec) with a perfect
-        camera model
+    q_rows : (Q e-, gain e-/DN, mean extraction rate, mean error arcsec) at the twin's
+        window budget
     q_best : Q (e-) interpolated to the paper's extraction rate :data:`PAPER_RATE`
-    q_used : q_best rounded to 1000 e-, the Q of the residual scan
-    ppm_rows : (plate-scale residual ppm, mean error arcsec) at ``q_used``
-    ppm_best : residual (ppm) interpolated to the paper's error :data:`PAPER_ERR_ARCSEC`
+    q_used : q_best rounded to 1000 e-, the Q of the budget scan
+    window_rows : (window budget, mean error arcsec, 3 sigma arcsec) at ``q_used``
+    windows_best : budget interpolated to the paper's error :data:`PAPER_ERR_ARCSEC`
     """
 
     q_rows: tuple[tuple[float, float, float, float], ...]
     q_best: float
     q_used: float
-    ppm_rows: tuple[tuple[float, float], ...]
-    ppm_best: float
+    window_rows: tuple[tuple[float, float, float], ...]
+    windows_best: float
 
 
 def calibration_scan(*, frames: int = 40,
                      q_values=(36000.0, 40000.0, 44000.0, 48000.0, 100000.0),
-                     ppm_values=(0.0, 1700.0, 1850.0), workers: int = 1) -> CalibrationScan:
-    """Scan Q, then the plate-scale residual, on the calibrated cell (see the module docstring)."""
+                     window_values=(10, 13, 16), workers: int = 1) -> CalibrationScan:
+    """Scan Q, then the window budget, on the calibrated cell (see the module docstring)."""
+    from .reproduce import load_tables
+
+    budget = int(load_tables()[5]["tracking"].get("max_windows", 0))
     q_rows = []
     for q in q_values:
         log.info("calibrate: Q = %.0f e-", q)
-        r = _cell(float(q), 0.0, frames, workers)
+        r = _cell(float(q), budget, frames, workers)
         q_rows.append((float(q), q / ADC_LEVELS, r["rate_mean"], r["err_mean_arcsec"]))
     q_best = _interp([r[0] for r in q_rows], [r[2] for r in q_rows], PAPER_RATE)
     q_used = round(q_best, -3)
-    ppm_rows = []
-    for ppm in ppm_values:
-        log.info("calibrate: residual %.0f ppm", ppm)
-        r = _cell(q_used, float(ppm), frames, workers)
-        ppm_rows.append((float(ppm), r["err_mean_arcsec"]))
-    ppm_best = _interp([r[0] for r in ppm_rows], [r[1] for r in ppm_rows], PAPER_ERR_ARCSEC)
+    window_rows = []
+    for n in window_values:
+        log.info("calibrate: %d windows", n)
+        r = _cell(q_used, int(n), frames, workers)
+        window_rows.append((float(n), r["err_mean_arcsec"], r["err_3sigma_arcsec"]))
+    windows_best = _interp([r[0] for r in window_rows], [r[1] for r in window_rows],
+                           PAPER_ERR_ARCSEC)
     return CalibrationScan(q_rows=tuple(q_rows), q_best=q_best, q_used=q_used,
-                           ppm_rows=tuple(ppm_rows), ppm_best=ppm_best)
+                           window_rows=tuple(window_rows), windows_best=windows_best)

@@ -4,7 +4,7 @@ Defaults are the paper's sensor as the reproduction reconstructs it: its Table 1
 (20 deg FOV, 1024 x 1024 px of 18 um, f = 51.957 mm, 25 um rms spot radius), and
 for what the paper does not give (aperture, QE, noise, ADC, read-out) documented
 values of a real 18 um / 1024^2 star-tracker-class detector (see the README),
-with the ADC gain of the reproduction's calibration (10.5 e-/DN) and the
+with the ADC gain of the reproduction's calibration (11.0 e-/DN) and the
 rolling-shutter row time of windowed tracking.  ``render`` + ``extract`` at the
 paper's conditions therefore see the sensor of ``starsmear reproduce``.
 
@@ -122,12 +122,12 @@ class Sensor:
     rho_e_per_s_m2: float | None = None
     # detector and read-out: ON Semi / Cypress HAS2 (NOIH2SM1000A / CYIH1SM1000AA-HHCS)
     # datasheet figures at 25 C as recalled -- verify against the datasheet (see README note)
-    # the charge Q on the 2^12 grey levels of eq (3): 43 ke-, i.e. an ADC gain of
-    # 10.5 e-/DN (CALIBRATED on the paper's headline cell, Table 5 / simple / 3.1 deg/s /
+    # the charge Q on the 2^12 grey levels of eq (3): 45 ke-, i.e. an ADC gain of
+    # 11.0 e-/DN (CALIBRATED on the paper's headline cell, Table 5 / simple / 3.1 deg/s /
     # 50 ms, to its extraction rate 0.97: the paper's false-star test works in grey levels;
     # range 30-100 ke-, the camera's programmable gain up to the HAS2's ~100 ke- full well;
-    # experiments/calibrate.py).  Stars above 43 ke- in a pixel saturate at 4095 DN.
-    full_well_e: float = 43_000.0
+    # experiments/calibrate.py: 45.3 ke- at 40 frames).  Above 45 ke- a pixel saturates (4095 DN).
+    full_well_e: float = 45_000.0
     adc_bits: int = 12  # HAS2 on-chip ADC: 12 bit
     # black level: keeps the dark sky (~1.5 DN at 24 e-/DN) and its noise clear of the 0 DN
     # clip, as a star-tracker camera does (an assumption of ours; the paper is silent)

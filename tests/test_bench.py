@@ -104,8 +104,8 @@ def test_cli_bench_prints_and_writes(tmp_path, run_cli):
 def test_calibration_scan_returns_its_rows():
     from starsmear.experiments.calibrate import calibration_scan
 
-    scan = calibration_scan(frames=2, q_values=(40000.0, 48000.0), ppm_values=(0.0, 1700.0))
+    scan = calibration_scan(frames=2, q_values=(40000.0, 48000.0), window_values=(8, 13))
     assert [r[0] for r in scan.q_rows] == [40000.0, 48000.0]
     assert all(0 <= r[2] <= 1 for r in scan.q_rows)
-    assert [r[0] for r in scan.ppm_rows] == [0.0, 1700.0]
-    assert scan.q_used == round(scan.q_best, -3) and math.isfinite(scan.ppm_best)
+    assert [r[0] for r in scan.window_rows] == [8.0, 13.0]
+    assert scan.q_used == round(scan.q_best, -3) and math.isfinite(scan.windows_best)

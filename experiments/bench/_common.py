@@ -28,7 +28,7 @@ class BenchOptions:
     sweep_repeats : repeats of every sweep configuration (None: 3, quick 1)
     sweep_chunk_frames : frames per task of the timed sweeps
     sweep_methods : methods of the timed sweeps
-    calibrate_frames, calibrate_q_e, calibrate_ppm, calibrate_workers : the calibration scan
+    calibrate_frames, calibrate_q_e, calibrate_windows, calibrate_workers : the calibration scan
         (:func:`experiments.calibrate.calibration_scan`)
     """
 
@@ -43,7 +43,7 @@ class BenchOptions:
     sweep_methods: tuple[str, ...] = ("simple", "traditional", "streak", "mlfit")
     calibrate_frames: int = 40
     calibrate_q_e: tuple[float, ...] = (36000.0, 40000.0, 44000.0, 48000.0, 100000.0)
-    calibrate_ppm: tuple[float, ...] = (0.0, 1700.0, 1850.0)
+    calibrate_windows: tuple[int, ...] = (10, 13, 16)
     calibrate_workers: int = 1
 
     def n_repeats(self, full: int = 9, quick: int = 3) -> int:
