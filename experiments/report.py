@@ -37,7 +37,8 @@ def write_table_md(table: int, rows: list[dict], spec: dict, path: Path) -> None
                      f"{_f(r['rate_mean'])} | {_f(r['rate_max'])} | {_f(r['rate_min'])} | "
                      f"{_f(r['time_100_frames_s'], 3)} |")
     lines += ["", "Δθ: star-pair angular-distance error, eq (15); γ: extraction rate "
-              "(extracted / guide stars with an open window); time: extraction only."]
+              "(extracted / guide stars in the field, up to the window budget); time: extraction "
+              "only."]
     write_text(path, "\n".join(lines) + "\n")
 
 
@@ -155,15 +156,17 @@ def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed,
                  + " | ".join(" / ".join(_f(r.get(k), c.digits) for k in c.columns)
                               for c in cells) + " |")
     L += ["", "Δθ perfect calibration: the same detections scored through the exact camera model "
-          "(no plate-scale residual): what a flawless sensor would give. correct γ: centroid within "
+          "(equal to Δθ without a plate-scale residual). γ windows: extracted / windows opened "
+          "(γ itself counts every guide star in the field, up to the budget). correct γ: centroid within "
           "2 px of the truth; false γ: reported but farther (the paper's γ counts both).", ""]
     # ---- why we differ
     L += ["## Where our simulation differs from the paper, and why", "",
-          "- **The error floor.** A clean simulation scores every method at 1-5″ at 1 °/s (column "
-          "'perfect calibration' above); the paper's 8-11″ at 1 °/s is a floor set by its ground "
-          "test, not by centroiding. We model it as a plate-scale residual of the camera model, "
-          "calibrated once (Table 5 / simple / 50 ms); it adds the same systematic term to every "
-          "method and every cell, so it also flattens the paper's percentages between methods.",
+          "- **The error floor.** A clean simulation in space scores every method at 1-5″ at "
+          "1 °/s; the paper's 8-11″ at 1 °/s is its ground test: the sky seen through the air at "
+          "30° elevation is refracted anisotropically (≈1130 ppm along the vertical, ≈280 ppm "
+          "across at 60° zenith distance), which the tracker's catalog does not know, and a "
+          "13-window tracker has few stars to average it over (eq (15) ∝ 1/√N). The ablation "
+          "above measures each effect; nothing is a plate-scale knob any more.",
           "- **The traditional method's accuracy.** Ours loses fragmented streaks exactly as the "
           "paper says (γ falls from ≈1.0 at 1 °/s to ≈0.7 at 3 °/s, 86 ms) but the windows it "
           "keeps are the clean ones, so its error stays close to the template methods'. The paper's "
@@ -172,9 +175,10 @@ def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed,
           "(threshold, 4-connected components, exactly one, grey-weighted centroid) rather than "
           "tuning it towards the paper's numbers; the false/correct split above shows what it "
           "accepts.",
-          "- **The 3σ spread.** Ours is smaller: the calibrated residual is the same in every "
-          "frame, while a turntable test varies from frame to frame (vibration, seeing, pointing "
-          "through the atmosphere).",
+          "- **The 3σ spread** comes from the 13 stars of each frame: which stars the budget "
+          "takes changes as the field turns, and eq (15) of the refraction's distortion changes "
+          "with them; scintillation (Young's formula, 10-30 % flux rms in 50-86 ms for the "
+          "37 mm aperture) adds centroid noise and the frames where a faint star is lost.",
           "- **Extraction rate at short exposure for traditional.** Ours rises from 86 to 50 ms "
           "(shorter streaks fragment less); the paper's falls (0.89 → 0.71). We do not know why; "
           "a threshold tied to the exposure would do it.",
@@ -197,6 +201,10 @@ def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed,
              f"tracking overrides: {g0.tracking or 'none'}.")
     L.append(f"- Mean guide stars per frame: "
              f"{np.mean([r['guide_stars_mean'] for r in group_rows]):.1f}.")
-    L += ["", "See experiments/paper_common.toml for the reasons of each choice and the one "
-          "calibrated parameter.", ""]
+    if g0.atmosphere:
+        L.append(f"- Ground test: {g0.atmosphere}; window budget "
+                 f"{g0.tracking.get('max_windows', 0) or 'none'} "
+                 f"({g0.tracking.get('window_policy', 'brightest')}).")
+    L += ["", "See experiments/paper_common.toml for the reasons of each choice and the two "
+          "calibrated quantities (sim/sensor.py for the sensor's).", ""]
     write_text(path, "\n".join(L) + "\n")

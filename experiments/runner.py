@@ -138,7 +138,6 @@ def _scoring_sensor(grid: Grid, sensor):
 def grid_pipeline(grid: Grid, sensor=None) -> Pipeline:
     """The stages a grid runs on every frame: guide -> track -> render_windows -> extract -> score."""
     from ..pipeline import stages as st
-
     from .twin import make_atmosphere
 
     sensor = sensor or grid.make_sensor()

@@ -54,8 +54,9 @@ def test_render_section_times_the_pipeline_stages():
 def test_extraction_section_runs_through_the_pipeline():
     from starsmear.experiments.bench.extraction import bench_extraction
 
-    rows, data = bench_extraction(Sensor(), repeats=1, seed=0, n_windows=12,
-                                  methods=("simple", "mlfit"))
+    # a global shutter: a truth-centred window is centred on the star's mid-exposure pixel
+    rows, data = bench_extraction(Sensor.load("global-shutter"), repeats=1, seed=0,
+                                  n_windows=12, methods=("simple", "mlfit"))
     # the frame's life as the stages filled it: truth-centred windows cut from the full frame
     assert data.frame is not None and len(data.guide) == 12
     w = data.windows
@@ -73,7 +74,7 @@ def test_crlb_windows_are_centred_on_the_given_pixels():
     from starsmear.sim.attitude import AngularMotion
     from starsmear.sim.scene import Scene
 
-    sensor = Sensor()
+    sensor = Sensor.load("global-shutter")  # the truth at mid-exposure for every row
     xy = np.array([[100.3, 200.7], [500.0, 500.49], [900.6, 120.2]])
     sc = Scene.from_pixels(xy[:, 0], xy[:, 1], sensor=sensor, exposure_s=EXPOSURE_S,
                            vmag=np.full(3, 4.0), motion=AngularMotion.constant(omega(3.0)))

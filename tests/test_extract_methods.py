@@ -80,8 +80,9 @@ def test_accuracy_grid(method, rate, ideal):
 @pytest.mark.parametrize("method", list(METHODS))
 def test_schema_and_none_found_on_empty(method):
     # 1,000 noise-only windows (seed 7); the false-alarm rate is bounded per method
-    # at the paper's 12-bit default gain: measured 0 for all methods.
-    sensor = Sensor()
+    # at the detector's 100 ke- on 12 bits (24.4 e-/DN): measured 0 for all methods.  (At the
+    # paper's 11.0 e-/DN, offset 4 DN is ~1.5 sigma of the noise: see the next test.)
+    sensor = Sensor.load("has2-100ke")
     w, o = make_empty_windows(sensor, n=1000, window_px=24, exposure_s=T_EXP, rng=7)
     ctx = FrameContext(sensor=sensor, exposure_s=T_EXP, blur_px=blur_from_rate(sensor, 3, 30, T_EXP))
     det = get_method(method).extract(w, o, ctx)
@@ -96,14 +97,15 @@ def test_false_alarm_rate_of_rejection_at_paper_gain():
     # ~1.5 sigma of the noise.  Measured over 2,000 empty windows (seed 11):
     # ~0.5 %; bound 2 %.  At 6.1 e-/DN (14 bits) it fails on ~90 % of empty
     # windows -- the rejection test only works in a gain range.
-    sensor = Sensor(adc_bits=13)
+    sensor = Sensor(full_well_e=100_000.0, adc_bits=13)
     w, o = make_empty_windows(sensor, n=2000, window_px=24, exposure_s=T_EXP, rng=11)
     ctx = FrameContext(sensor=sensor, exposure_s=T_EXP, blur_px=blur_from_rate(sensor, 3, 30, T_EXP))
     fa = get_method("simple").extract(w, o, ctx)["ok"].mean()
     assert fa <= 0.02
+    s14 = Sensor(full_well_e=100_000.0, adc_bits=14)
     fa14 = get_method("simple").extract(
-        *make_empty_windows(Sensor(adc_bits=14), n=300, window_px=24, exposure_s=T_EXP, rng=12),
-        FrameContext(sensor=Sensor(adc_bits=14), exposure_s=T_EXP, blur_px=(11.0, 6.0)))["ok"].mean()
+        *make_empty_windows(s14, n=300, window_px=24, exposure_s=T_EXP, rng=12),
+        FrameContext(sensor=s14, exposure_s=T_EXP, blur_px=(11.0, 6.0)))["ok"].mean()
     assert fa14 > 0.5
 
 
@@ -112,7 +114,7 @@ def test_paper_regime_traditional_fragments_simple_keeps():
     # background + dark 700 e-/px/s, read noise 30 e-, 13-bit ADC (12.2 e-/DN).
     # Measured (seed 21, 300 windows): traditional keeps ~19 % (most lost to
     # "more than one component"), simple ~99.7 %.
-    sensor = Sensor(adc_bits=13)
+    sensor = Sensor(full_well_e=100_000.0, adc_bits=13)
     det_t, _, _ = _run("traditional", 3, 30.0, ideal=False, seed=21, n=300, flux_e=5e3, sensor=sensor)
     det_s, err_s, L = _run("simple", 3, 30.0, ideal=False, seed=21, n=300, flux_e=5e3, sensor=sensor)
     assert det_t["ok"].mean() < 0.6
@@ -127,12 +129,13 @@ def test_paper_regime_traditional_fragments_simple_keeps():
 
 
 def test_default_gain_rejects_faint_stars():
-    # the MISSION pitfall, measured: at the default 24.4 e-/DN, offset 4 DN
-    # ~ 98 e-, the same faint streak fails the false-star test (measured ~1 %
+    # the MISSION pitfall, measured: at the detector's 24.4 e-/DN (100 ke- on 12 bits),
+    # offset 4 DN ~ 98 e-, the same faint streak fails the false-star test (measured ~1 %
     # kept) although the streak method sees it at SNR > 10.
-    det, _, _ = _run("simple", 3, 30.0, ideal=False, seed=22, n=200, flux_e=5e3)
+    has2 = Sensor.load("has2-100ke")
+    det, _, _ = _run("simple", 3, 30.0, ideal=False, seed=22, n=200, flux_e=5e3, sensor=has2)
     assert det["ok"].mean() < 0.2
-    det, _, _ = _run("streak", 3, 30.0, ideal=False, seed=22, n=200, flux_e=5e3)
+    det, _, _ = _run("streak", 3, 30.0, ideal=False, seed=22, n=200, flux_e=5e3, sensor=has2)
     assert det["ok"].mean() > 0.97
 
 

@@ -16,7 +16,8 @@ from starsmear.sim.sensor import Sensor
 
 @pytest.fixture(scope="module")
 def frame():
-    sensor = Sensor(width_px=128, height_px=96)
+    # global shutter: the truth X, Y are the mid-exposure pixels the scene was built from
+    sensor = Sensor(width_px=128, height_px=96, row_readout_us=0.0)
     motion = AngularMotion.constant(np.radians([1.0, -2.0, 0.5]))
     scene = Scene.from_pixels([20.3, 64.0, 100.7], [30.1, 50.5, 70.9], sensor=sensor,
                               exposure_s=0.05, flux_e_per_s=[2e5, 5e5, 1e6], motion=motion)

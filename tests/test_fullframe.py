@@ -119,8 +119,9 @@ def test_close_pairs_and_streaks_cut_by_the_frame_edge():
 @pytest.mark.parametrize("rate_deg_s, tol_px", [(5.0, 1.0), (10.0, 1.5)])
 def test_crowded_bright_stars(rate_deg_s, tol_px):
     # u along the streak, v across it; each case a bright star (B) whose own
-    # wide grid's maximum, or whose merged candidate's, is another star
-    sensor = Sensor()
+    # wide grid's maximum, or whose merged candidate's, is another star; a global shutter,
+    # so that every star has the one streak vector the layout is built on
+    sensor = Sensor(row_readout_us=0.0)
     a = math.radians(30.0)
     w = math.radians(rate_deg_s) * np.array([math.cos(a), math.sin(a), 0.0])
     ctx = FrameContext.from_rate(sensor, omega_rad_s=w, exposure_s=0.05)

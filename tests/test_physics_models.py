@@ -207,7 +207,8 @@ def test_renderer_trail_equals_quadrature():
     # a star near the boresight, 3 and 2 deg/s about x and y, 50 ms: the renderer's
     # sub-stepped path (spacing sigma / 4) against quadrature of the straight trail from
     # its truth's start to end (the true path is straight to ~1e-8 px here)
-    s = dataclasses.replace(Sensor(), background_e_per_px_per_s=0.0, dark_current_e_per_s=0.0)
+    s = dataclasses.replace(Sensor(), background_e_per_px_per_s=0.0, dark_current_e_per_s=0.0,
+                            row_readout_us=0.0)  # global shutter: one trail for every row
     sc = Scene.from_pixels([511.5], [511.5], sensor=s, exposure_s=0.05, flux_e_per_s=[1e6],
                            motion=AngularMotion.constant(np.radians([3.0, 2.0, 0.0])))
     fr = render(sc, s, ideal=True)

@@ -45,7 +45,7 @@ def test_rolling_shutter_is_scored_against_the_rendered_truth():
 
 
 def test_global_shutter_truths_agree():
-    grid = _grid()
+    grid = _grid(sensor={"row_readout_us": 0.0})
     out = grid_pipeline(grid).run(frame_input(grid, grid.conditions()[0], 0))
     d = out.plan.true_px - np.stack([out.windows.truth["X"], out.windows.truth["Y"]], 1)
     assert np.max(np.abs(d)) < 1e-6

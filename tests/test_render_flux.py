@@ -14,7 +14,9 @@ from starsmear.sim.render import render
 from starsmear.sim.scene import Scene
 from starsmear.sim.sensor import Sensor
 
-DARK = dataclasses.replace(Sensor(), background_e_per_px_per_s=0.0, dark_current_e_per_s=0.0)
+# a global shutter: every row sees the same instants (the physics of these tests)
+DARK = dataclasses.replace(Sensor(), background_e_per_px_per_s=0.0, dark_current_e_per_s=0.0,
+                           row_readout_us=0.0)
 
 
 def ideal(scene, sensor=DARK, **kw):
