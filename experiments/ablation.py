@@ -53,18 +53,39 @@ ABLATIONS = (
 )
 
 
-def run_ablation(grid: Grid, *, frames: int) -> list[dict]:
+def _run(args: tuple[dict, int]) -> list[dict]:
+    gmap, frames = args
+    return run_chunk(gmap, 0, 0, frames)
+
+
+def run_ablation(grid: Grid, *, frames: int, workers: int | None = None) -> list[dict]:
     """One row per :data:`ABLATIONS` entry: label, what, mean / 3 sigma of eq (15) and the
-    mean / min extraction rate on the headline cell of ``grid`` (simple only)."""
+    mean / min extraction rate on the headline cell of ``grid`` (simple only).
+
+    The variants run on ``workers`` processes forked from the sweeps' warm forkserver
+    (None: every core; 1: in this process); the records do not depend on it."""
+    import os
+
     _, method, rate, exposure = HEADLINE
     base = dataclasses.replace(grid, rates_deg_s=(rate,), exposures_ms=(exposure,),
                                methods=(method,), frames=frames, vary={},
                                paper_exposures_ms=(), table=None, sweep=None)
+    grids = [Grid.from_mapping({f.name: getattr(change(base), f.name)
+                                for f in dataclasses.fields(Grid)}, source="ablation")
+             for _, _, change in ABLATIONS]
+    jobs = [(dataclasses.asdict(g), frames) for g in grids]
+    n = min(len(jobs), workers or os.cpu_count() or 1)
+    from .sweep import start_warm_forkserver
+
+    if n > 1 and start_warm_forkserver():
+        import multiprocessing
+
+        with multiprocessing.get_context("forkserver").Pool(n) as pool:
+            results = pool.map(_run, jobs, chunksize=1)
+    else:
+        results = [_run(j) for j in jobs]
     rows = []
-    for label, what, change in ABLATIONS:
-        g = Grid.from_mapping({f.name: getattr(change(base), f.name)
-                               for f in dataclasses.fields(Grid)}, source="ablation")
-        recs = run_chunk(dataclasses.asdict(g), 0, 0, frames)
+    for (label, what, _), g, recs in zip(ABLATIONS, grids, results):
         pix = g.make_sensor().pixel_angle_rad * RAD_TO_ARCSEC
         s = summarise([FrameScore.from_record(r) for r in recs], pixel_arcsec=pix)
         rows.append(dict(label=label, what=what, err_mean_arcsec=s["err_mean_arcsec"],

@@ -128,6 +128,24 @@ def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed,
           f"{', '.join(f'{100 * v:+.1f} %' for v in pst)}). The paper quotes these as "
           "'reductions of 30.5 … 78.4 %'; relative to the traditional error they are "
           f"{', '.join(f'{100 * v / (1 + v):.0f} %' for v in st)} here.", ""]
+    part = []
+    for prate, pexp, _, _ in cells:
+        gs = [r for r in group_rows if r["angular_rate_deg_s"] == prate
+              and r["method"] in ("simple", "traditional_partial")]
+        by = {r["method"]: r for r in gs if r["exposure_ms"] == pexp
+              or (pexp == 86.0 and r["exposure_ms"] == 86.5 and prate == 3.1)}
+        if len(by) == 2:
+            part.append((by["traditional_partial"], by["simple"]))
+    if part:
+        d_part = ", ".join(f"{100 * (p['err_mean_arcsec'] / q['err_mean_arcsec'] - 1):+.0f} %"
+                           for p, q in part)
+        g_part = ", ".join(f"{p['rate_mean']:.3f}" for p, _ in part)
+        L += ["   *The mechanism, measured*: our traditional method rejects a window whose streak "
+              "broke into several components, so the stars it keeps are the clean ones. "
+              "`traditional_partial` is the same method keeping the largest fragment (a partial "
+              "centroid): (partial − simple)/simple = "
+              f"{d_part} with γ {g_part} (paper's traditional: "
+              "γ 0.97, 0.94, 0.83, 0.89, 0.82, 0.71 and errors of 16-34″ at 2-3 °/s).", ""]
     ok_c = all(v >= 0 for v in rr) and all(v >= 0 for v in rmin)
     L += [f"3. **Higher and steadier extraction for simple** — "
           f"{'reproduced' if ok_c else 'not reproduced'}: mean-rate difference simple − traditional "

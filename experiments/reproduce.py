@@ -34,7 +34,7 @@ PAPER_COLUMNS = ["table", "method", "sweep", "angular_rate_deg_s", "exposure_ms"
                  "err_mean_arcsec", "err_3sigma_arcsec", "rate_mean", "rate_max", "rate_min",
                  "time_100_frames_s"]
 #: our stronger methods, reported beside the paper's (not in tables.csv)
-EXTRA_METHODS = ("streak", "mlfit")
+EXTRA_METHODS = ("streak", "mlfit", "traditional_partial")
 PAPER_METHODS = ("simple", "complex", "traditional")
 
 
@@ -174,7 +174,7 @@ def _reproduce(out: Path, *, frames: int, seed: int, workers: int | None, resume
     from .ablation import HEADLINE, run_ablation
 
     head = next(g for ts, g in grids if HEADLINE[0] in ts)
-    ablation = run_ablation(head, frames=frames)
+    ablation = run_ablation(head, frames=frames, workers=workers)
     write_report(out / "report.md", paper=paper, ours=ours, group_rows=group_rows,
                  grids=grids, frames=frames, seed=seed, ablation=ablation)
     return out

@@ -33,7 +33,10 @@ def warm_up() -> bool:
         from .grid import Grid
         from .runner import run_chunk
 
-        grid = Grid(rates_deg_s=(3.0,), exposures_ms=(50.0,), methods=tuple(METHODS), frames=1)
+        # with the field test's atmosphere: astropy's ICRS -> AltAz of the paper's night is
+        # computed once here (sim.atmosphere caches it) instead of once per worker
+        grid = Grid(rates_deg_s=(3.0,), exposures_ms=(50.0,), methods=tuple(METHODS), frames=1,
+                    atmosphere={"elevation_deg": 30.0})
         run_chunk(asdict(grid), 0, 0, 1)
     except Exception as exc:  # pragma: no cover - only speed is lost
         log.debug("worker warm-up failed: %s", exc)

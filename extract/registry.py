@@ -51,6 +51,7 @@ _BUILTIN: dict[str, tuple[str, str]] = {
     "complex": ("starsmear.extract.correlation", "ComplexTemplateExtractor"),
     "streak": ("starsmear.extract.streak", "StreakExtractor"),
     "mlfit": ("starsmear.extract.mlfit", "MLFitExtractor"),
+    "traditional_partial": ("starsmear.extract.traditional", "PartialTraditionalExtractor"),
 }
 _REGISTERED: dict[str, type] = {}
 

@@ -9,6 +9,11 @@ exactly one component remains; its centroid is weighted by grey - median
 (the background-subtracted grey levels).  Nothing is tuned towards streaks:
 a faint streak breaks into several components (the window is lost, flag
 ``multiple``) or into none (flag ``nothing``), as the paper describes.
+
+``fragments="largest"`` is the variant that keeps a broken streak: the
+centroid of its largest component (flag ``multiple`` still set) -- a partial
+centroid, biased towards the fragment's end of the streak.  It measures what
+the paper's traditional errors suggest its implementation did (report.md).
 """
 
 from __future__ import annotations
@@ -28,7 +33,8 @@ from .detections import (
     start_batch,
 )
 
-__all__ = ["TraditionalConfig", "TraditionalExtractor", "robust_background"]
+__all__ = ["TraditionalConfig", "TraditionalExtractor", "PartialTraditionalExtractor",
+           "robust_background"]
 
 # 4-connectivity inside each window, no connection between windows
 _STRUCTURE = np.zeros((3, 3, 3), dtype=bool)
@@ -57,16 +63,22 @@ class TraditionalConfig:
         Threshold T = median + k_sigma * robust sigma.
     min_component_px : int
         Components smaller than this are discarded as noise.
+    fragments : {"reject", "largest"}
+        Several components: reject the window (the method as specified), or keep the
+        centroid of the largest one (a partial centroid).
     """
 
     k_sigma: float = 3.0
     min_component_px: int = 2
+    fragments: str = "reject"
 
     def __post_init__(self) -> None:
         if not self.k_sigma > 0:
             raise StarsmearError("k_sigma must be positive")
         if self.min_component_px < 1:
             raise StarsmearError("min_component_px must be at least 1")
+        if self.fragments not in ("reject", "largest"):
+            raise StarsmearError(f"fragments must be 'reject' or 'largest', got {self.fragments!r}")
 
 
 class TraditionalExtractor:
@@ -96,7 +108,7 @@ class TraditionalExtractor:
         keep = sizes >= self.config.min_component_px
         keep[0] = False
         ncomp = np.bincount(win_of[keep], minlength=n)
-        ok = ncomp == 1
+        ok = ncomp == 1 if self.config.fragments == "reject" else ncomp >= 1
         # grey - median weights of the kept pixels, accumulated per label
         g = (f - med[:, None, None]).ravel()
         yy, xx = np.indices((N, Nx))
@@ -114,7 +126,13 @@ class TraditionalExtractor:
         # the single kept label of each ok window
         the_label = np.zeros(n, dtype=np.int64)
         kept_labels = np.flatnonzero(keep)
-        the_label[win_of[kept_labels]] = kept_labels   # unique where ncomp == 1
+        # unique where ncomp == 1; else the largest: sorted by window then size, the last
+        # label of each window's run
+        kept_labels = kept_labels[np.lexsort((sizes[kept_labels], win_of[kept_labels]))]
+        wk = win_of[kept_labels]
+        last = np.ones(len(wk), dtype=bool)
+        last[:-1] = wk[:-1] != wk[1:]
+        the_label[wk[last]] = kept_labels[last]
         L = np.where(ok, the_label, 0)
         with np.errstate(invalid="ignore", divide="ignore"):
             x = origins[:, 0] + sx[L] / sw[L]
@@ -134,3 +152,21 @@ class TraditionalExtractor:
         out["bkg"] = med
         out["flags"] = flags
         return out
+
+
+@dataclass(frozen=True, kw_only=True)
+class PartialTraditionalConfig(TraditionalConfig):
+    """``traditional``'s parameters with broken streaks kept (their largest fragment)."""
+
+    fragments: str = "largest"
+
+
+class PartialTraditionalExtractor(TraditionalExtractor):
+    """``traditional_partial``: ``traditional`` keeping the largest fragment of a broken
+    streak (a partial centroid) instead of rejecting the window."""
+
+    Config = PartialTraditionalConfig
+    name = "traditional_partial"
+
+    def __init__(self, config: TraditionalConfig | None = None):
+        super().__init__(PartialTraditionalConfig() if config is None else config)

@@ -33,6 +33,9 @@ NOISY_MAX_ERR = {
     "complex": {0: 0.15, 1: 0.3, 3: None, 5: None, 10: None},
     "streak": {0: 0.1, 1: 0.12, 3: 0.4, 5: 0.6, 10: 1.5},
     "mlfit": {0: 0.08, 1: 0.1, 3: 0.25, 5: 0.35, 10: 0.8},
+    # traditional's pixels and centroid; a broken 43 px streak (10 deg/s) keeps its largest
+    # fragment, anywhere along the streak: half the streak + 2 px, as simple's
+    "traditional_partial": {0: 0.15, 1: 0.2, 3: 0.4, 5: 0.8, 10: None},
 }
 
 
@@ -126,6 +129,23 @@ def test_paper_regime_traditional_fragments_simple_keeps():
         det, err, _ = _run(m, 3, 30.0, ideal=False, seed=21, n=300, flux_e=5e3, sensor=sensor)
         assert det["ok"].mean() > 0.97
         assert np.sqrt(np.nanmean(err ** 2)) < 0.5 * np.sqrt(np.nanmean(err_s ** 2))
+
+
+def test_partial_centroids_keep_broken_streaks_and_are_biased():
+    """The paper regime again: where traditional loses the broken faint streaks, the
+    partial variant keeps them, and its centroid is that of one fragment: off the
+    streak's middle by a fraction of the streak length L, where simple stays within L/2."""
+    sensor = Sensor(full_well_e=100_000.0, adc_bits=13)
+    det_t, err_t, L = _run("traditional", 3, 30.0, ideal=False, seed=21, n=300, flux_e=5e3,
+                           sensor=sensor)
+    det_p, err_p, _ = _run("traditional_partial", 3, 30.0, ideal=False, seed=21, n=300,
+                           flux_e=5e3, sensor=sensor)
+    assert det_p["ok"].mean() > det_t["ok"].mean() + 0.3
+    broken = det_p["ok"] & ~det_t["ok"]
+    # a fragment of length l of the streak lies (L - l) / 2 off its middle: L / 8 or more
+    # for l <= 3L/4, and never more than half the streak (+ 2 px for the spot)
+    assert np.median(err_p[broken]) > L / 8 and np.max(err_p[broken]) < L / 2 + 2
+    assert np.nanmedian(err_p[det_t["ok"]]) == pytest.approx(np.nanmedian(err_t[det_t["ok"]]))
 
 
 def test_default_gain_rejects_faint_stars():
