@@ -1,12 +1,12 @@
-"""The two calibrations of the reproduction, re-runnable: Table 5 / simple / 3.1 deg/s / 50 ms.
+"""The calibration of the reproduction, re-runnable: Table 5 / simple / 3.1 deg/s / 50 ms.
 
 :func:`calibration_scan` scans the ADC full-scale charge Q (which sets the extraction rate
 through the paper's false-star test in grey levels) with the twin's window budget, and then
-the window budget (N of eq (15), which sets the error) at the Q interpolated to the
-paper's 0.97, on that single cell of the field-test twin, and interpolates the values that
-give the paper's 0.97 and 10.14".  The chosen values live in sim/sensor.py (Q) and
-experiments/paper_common.toml (the budget); every other cell of the reproduction is a
-prediction.
+the window budget (N of eq (15)) at the Q interpolated to the paper's 0.97, on that
+single cell of the field-test twin, and interpolates the values that give the paper's 0.97
+and 10.14".  Q is the calibrated value (sim/sensor.py); the budget scan shows how much the
+cell pins the budget (little: experiments/paper_common.toml keeps a documented choice).
+Every other cell of the reproduction is a prediction.
 
 This is an experiment, not a benchmark; the command line reaches it as an opt-in section of
 ``starsmear bench`` (it prints the two scans as Markdown tables)::

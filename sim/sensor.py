@@ -4,7 +4,7 @@ Defaults are the paper's sensor as the reproduction reconstructs it: its Table 1
 (20 deg FOV, 1024 x 1024 px of 18 um, f = 51.957 mm, 25 um rms spot radius), and
 for what the paper does not give (aperture, QE, noise, ADC, read-out) documented
 values of a real 18 um / 1024^2 star-tracker-class detector (see the README),
-with the ADC gain of the reproduction's calibration (11.0 e-/DN) and the
+with the ADC gain of the reproduction's one calibration (11.0 e-/DN) and the
 rolling-shutter row time of windowed tracking.  ``render`` + ``extract`` at the
 paper's conditions therefore see the sensor of ``starsmear reproduce``.
 

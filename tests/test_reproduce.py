@@ -70,6 +70,14 @@ def test_outputs_exist_and_are_readable(runs):
                   "Complex ~500× slower", "ours/paper", "streak", "mlfit"):
         assert claim in report, claim
     assert report.count("reproduced") >= 4
+    # the ablation: one row per effect, the first the twin itself (every delta 0)
+    from starsmear.experiments.ablation import ABLATIONS
+
+    table = report.split("## Ablation")[1].split("\n## ")[0]
+    rows = [r for r in table.splitlines() if r.startswith("| ") and "---" not in r][1:]
+    assert [r.split(" | ")[0].lstrip("| ").strip() for r in rows] == [
+        a[0].strip() for a in ABLATIONS]
+    assert rows[0].split(" | ")[3] == "0.00" and rows[0].split(" | ")[5] == "0.00"
 
 
 def test_same_seed_same_tables(runs, tmp_path):
