@@ -76,11 +76,11 @@ def make_atmosphere(table: dict):
 
 def twin_attitude(table: dict, omega_rad_s: np.ndarray, t_mid_s: float) -> np.ndarray:
     """Frame 0's attitude (ICRS -> sensor) of the field test (see the module docstring)."""
-    from ..sim.atmosphere import SHANGHAI, _icrs_to_enu
+    from ..sim.atmosphere import SHANGHAI, icrs_to_enu_matrix
     from ..sim.attitude import AngularMotion, attitude_from_radec_roll, propagate
 
     s = SHANGHAI
-    M = _icrs_to_enu(s.lat_deg, s.lon_deg, s.height_m, DEFAULT_EPOCH)
+    M = icrs_to_enu_matrix(s.lat_deg, s.lon_deg, s.height_m, DEFAULT_EPOCH)
     el, az = math.radians(table["elevation_deg"]), math.radians(table["azimuth_deg"])
     b_enu = np.array([math.cos(el) * math.sin(az), math.cos(el) * math.cos(az), math.sin(el)])
     b = b_enu @ M  # ICRS

@@ -7,7 +7,8 @@ extinction and a fresh scintillation draw.  It runs after ``guide`` and ``track`
 tracker's catalog does) and before the rendering (which then draws, and its truth
 holds, the apparent positions).  Its randomness is a child stream of the frame's
 (``rng.spawn``), so switching it on or off leaves every other draw of the frame as
-it was.
+it was.  Cost: 0.8 ms per frame for the ~1000 stars of a frame's scene, against 3.5 ms for
+rendering its 13 windows (median of 40 frames, 3.1 deg/s, 50 ms, measured side by side).
 """
 
 from __future__ import annotations

@@ -39,7 +39,7 @@ import numpy as np
 from ..core.conventions import DEFAULT_EPOCH
 from ..core.errors import StarsmearError
 
-__all__ = ["Site", "Atmosphere", "SHANGHAI", "refraction_rad", "airmass",
+__all__ = ["Site", "Atmosphere", "SHANGHAI", "refraction_rad", "airmass", "icrs_to_enu_matrix",
            "scintillation_rms", "EARTH_RATE_RAD_S"]
 
 #: Earth's sidereal rotation rate (rad/s).
@@ -96,7 +96,7 @@ def scintillation_rms(aperture_mm: float, exposure_s: float, x_airmass, height_m
 
 
 @lru_cache(maxsize=16)
-def _icrs_to_enu(lat_deg: float, lon_deg: float, height_m: float, epoch: str) -> np.ndarray:
+def icrs_to_enu_matrix(lat_deg: float, lon_deg: float, height_m: float, epoch: str) -> np.ndarray:
     """ICRS -> (east, north, up) rotation at ``epoch`` from astropy (no refraction)."""
     import warnings
 
@@ -146,7 +146,7 @@ class Atmosphere:
         if not self.extinction_mag_per_airmass >= 0:
             raise StarsmearError("atmosphere: extinction must not be negative")
         s = self.site
-        object.__setattr__(self, "_enu", _icrs_to_enu(s.lat_deg, s.lon_deg, s.height_m,
+        object.__setattr__(self, "_enu", icrs_to_enu_matrix(s.lat_deg, s.lon_deg, s.height_m,
                                                       self.epoch))
 
     def icrs_to_enu(self, t_s: float = 0.0) -> np.ndarray:
