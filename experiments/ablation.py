@@ -50,6 +50,10 @@ ABLATIONS = (
      _sensor(adc_bits=16)),
     ("calibration off", "the datasheet's 100 ke- full well (24.4 e-/DN) instead of the "
      "calibrated 45 ke-", _sensor(full_well_e=100_000.0)),
+    # not effects switched off: the leverage of two documented choices
+    ("(choice) windows spread", "13 windows spread over the field, not the brightest",
+     _tracking(window_policy="spread")),
+    ("(choice) pointing 45° up", "boresight at 45° elevation, not 30°", _atm(elevation_deg=45.0)),
 )
 
 
@@ -79,9 +83,11 @@ def run_ablation(grid: Grid, *, frames: int, workers: int | None = None) -> list
 
     if n > 1 and start_warm_forkserver():
         import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
 
-        with multiprocessing.get_context("forkserver").Pool(n) as pool:
-            results = pool.map(_run, jobs, chunksize=1)
+        # an executor, not a Pool: a worker that cannot start is an error, not a hang
+        with ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("forkserver")) as ex:
+            results = list(ex.map(_run, jobs))
     else:
         results = [_run(j) for j in jobs]
     rows = []

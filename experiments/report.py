@@ -62,7 +62,8 @@ def _ours_vs_simple(rows) -> str:
 def _ablation(rows: list[dict], frames: int) -> list[str]:
     L = ["## Ablation: each effect off, one at a time (Table 5 / simple / 3.1 °/s / 50 ms)", "",
          f"The headline cell, {frames} frames, the same frames in every row; Δ against the "
-         "twin's first row (paper: 10.14″, 3σ 4.48″, γ 0.97, min 0.91).", "",
+         "twin's first row (paper: 10.14″, 3σ 4.48″, γ 0.97, min 0.91). The last rows are "
+         "not effects but the leverage of two documented choices.", "",
          "| effect switched off | how | Δθ mean (″) | Δ mean | Δθ 3σ (″) | Δ 3σ | γ mean | γ min |",
          "|---|---|---|---|---|---|---|---|"]
     for r in rows:
