@@ -106,8 +106,10 @@ def frame_input(grid: Grid, cond: Condition, k: int, *, sensor=None, catalog=Non
     catalog = catalog if catalog is not None else _catalog()
     motion = AngularMotion.constant(cond.omega_rad_s())
     if grid.atmosphere:  # a ground test: the pointing of experiments.twin
+        from .twin import REFERENCE_FRAME
+
         C0 = _twin_start(tuple(sorted(grid.atmosphere.items())), tuple(cond.omega_rad_s()),
-                         (grid.frames - 1) / 2 * grid.frame_interval_ms * 1e-3)
+                         REFERENCE_FRAME * grid.frame_interval_ms * 1e-3)
     else:
         C0 = attitude_from_radec_roll(*start_pointing(grid.seed))
     t_k = k * grid.frame_interval_ms * 1e-3

@@ -6,16 +6,18 @@ A grid's ``[atmosphere]`` table (empty: a sensor in space, pointing drawn from t
 
     [atmosphere]
     air = true                   # false: the same pointing, no atmosphere (ablation)
-    elevation_deg = 30           # boresight at mid-sequence, true elevation ...
+    elevation_deg = 30           # boresight at REFERENCE_FRAME, true elevation ...
     azimuth_deg = 180            # ... and azimuth (from north through east)
     refraction = true
     scintillation = true
     extinction_mag_per_airmass = 0.25
 
-The site is :data:`sim.atmosphere.SHANGHAI` and t = 0 the paper's field-test night
+The pointing holds at :data:`REFERENCE_FRAME` (the middle of the paper's 100-frame
+sequences), whatever the number of frames, so that frame k is the same in a short run and
+a long one.  The site is :data:`sim.atmosphere.SHANGHAI` and t = 0 the paper's field-test night
 (:data:`core.conventions.DEFAULT_EPOCH`).  The turntable's rate axis lies in the
-sensor's x-y plane (as every grid's); the roll is chosen so that at mid-sequence the
-boresight moves along the horizon (towards increasing azimuth), as a turntable turning
+sensor's x-y plane (as every grid's); the roll is chosen so that at the reference frame
+the boresight moves along the horizon (towards increasing azimuth), as a turntable turning
 about the local vertical moves it: the elevation then falls by at most a few degrees
 at the ends of the sweep.
 """
@@ -29,7 +31,11 @@ import numpy as np
 from ..core.conventions import DEFAULT_EPOCH
 from ..core.errors import StarsmearError
 
-__all__ = ["ATMOSPHERE_KEYS", "check_atmosphere", "make_atmosphere", "twin_attitude"]
+__all__ = ["REFERENCE_FRAME", "ATMOSPHERE_KEYS", "check_atmosphere", "make_atmosphere", "twin_attitude"]
+
+#: the frame (counted from 0, fractional) at which the boresight is at the table's elevation
+#: and azimuth: the middle of the paper's 100 frames
+REFERENCE_FRAME = 49.5
 
 #: keys of a grid's [atmosphere] table, with their defaults
 ATMOSPHERE_KEYS = {"air": True, "elevation_deg": 30.0, "azimuth_deg": 180.0,

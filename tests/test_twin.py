@@ -99,3 +99,17 @@ def test_cli_render_takes_a_sensor_name(tmp_path, run_cli):
                            tmp_path / "g.fits")
     assert code == 2 and err.startswith("starsmear: error: unknown sensor 'nope'")
     assert not (tmp_path / "g.fits").exists()
+
+
+def test_twin_frame_k_does_not_depend_on_the_run_length():
+    """The ground pointing holds at a fixed frame: frame 7 of a 30-frame run is frame 7 of a
+    100-frame run (same attitude, same stars)."""
+    from starsmear.experiments.grid import Grid
+    from starsmear.experiments.runner import frame_input
+
+    kw = dict(rates_deg_s=(3.1,), exposures_ms=(50.0,), methods=("simple",),
+              atmosphere={"elevation_deg": 30.0})
+    a, b = Grid(frames=30, **kw), Grid(frames=100, **kw)
+    fa, fb = frame_input(a, a.conditions()[0], 7), frame_input(b, b.conditions()[0], 7)
+    assert np.array_equal(fa.scene.attitude, fb.scene.attitude)
+    assert np.array_equal(fa.scene.stars.ids, fb.scene.stars.ids)
