@@ -34,6 +34,9 @@ def add_arguments(p) -> None:
                         "attitude_error_rad, ...) or max_tracked / window_px / guide_mag_max / "
                         "model_scale_error_ppm / frame_interval_ms; repeatable (a product); "
                         "results gain one column per axis")
+    p.add_argument("--motion", metavar="FILE",
+                   help="a maneuver file (as render --motion: CSV or TOML), added to every "
+                        "condition's rate; grid key `motion`")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--workers", type=int, default=None,
                    help="local worker processes (default: all cores; 1 runs in-process)")
@@ -94,6 +97,9 @@ def build_grid(args):
         Sensor.from_toml(args.sensor)  # validate, with the sensor file's messages
         s = read_toml(args.sensor, kind="sensor")
         data["sensor"] = {**data.get("sensor", {}), **s.get("sensor", s)}
+    if args.motion is not None:
+        data["motion"] = args.motion
+        data.pop("motion_text", None)
     for text in args.vary:
         name, values = _vary(text)
         data["vary"] = {**data.get("vary", {}), name: values}

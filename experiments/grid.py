@@ -22,6 +22,7 @@ run on the same frames.  TOML keys (all optional but ``rates_deg_s``,
     max_tracked = 0              # 0: every guide star in the field
     guide_mag_max = 6.38
     model_scale_error_ppm = 0    # plate-scale error of the camera model used in scoring
+    motion = "slew.toml"         # a maneuver file (sim.motion), added to every rate
     [sensor]                     # any Sensor field
     read_noise_e = 30
     [tracking]                   # any field of extract.tracking's error model
@@ -97,6 +98,10 @@ class Grid:
     tracking: dict = field(default_factory=dict)
     model_scale_error_ppm: float = 0.0
     vary: dict = field(default_factory=dict)
+    #: a maneuver file (sim.motion), added to every condition's rate; its text is kept in
+    #: ``motion_text`` (what the workers read, and what the fingerprint hashes)
+    motion: str = ""
+    motion_text: str = ""
     table: int | None = None
     sweep: str | None = None
     paper_exposures_ms: tuple[float, ...] = ()
@@ -144,15 +149,17 @@ class Grid:
 
         Sensor.from_mapping(self.sensor)  # validate now, with a clear message
         self._check_vary()
+        self._check_motion()
         if not self.vary:
             self.tracking_config()  # [tracking] too (with extra axes: per combination)
         # the work of a frame grows with the square of the smear (core.validate.MAX_SMEAR_PX)
         f_px = max(self.for_condition(c).make_sensor().focal_length_px
                    for c in self._axis_conditions())
-        smear = math.radians(max(self.rates_deg_s)) * max(self.exposures_ms) * 1e-3 * f_px
+        fastest = math.radians(max(self.rates_deg_s)) + self._motion_max_rate()
+        smear = fastest * max(self.exposures_ms) * 1e-3 * f_px
         if smear > validate.MAX_SMEAR_PX:
             raise StarsmearError(
-                f"grid: {max(self.rates_deg_s):g} deg/s for {max(self.exposures_ms):g} ms smears "
+                f"grid: {math.degrees(fastest):g} deg/s for {max(self.exposures_ms):g} ms smears "
                 f"a star over {smear:.0f} px, more than the {validate.MAX_SMEAR_PX:.0f} px a "
                 "frame may take (its work grows with the square of the smear)")
 
@@ -202,6 +209,65 @@ class Grid:
                 where = ", ".join(f"{n} = {v!r}" for n, v in c.params)
                 msg = str(exc).replace("grid: ", "").replace("grid [tracking]: ", "")
                 raise StarsmearError(f"grid: vary ({where}): {msg}") from None
+
+    def _check_motion(self) -> None:
+        """``motion``: read the file once (its text travels with the grid), and check that it
+        covers every condition's frames."""
+        if not isinstance(self.motion, str) or not isinstance(self.motion_text, str):
+            raise StarsmearError("grid: motion must be the name of a motion file (.csv or .toml)")
+        if not self.motion:
+            if self.motion_text:
+                raise StarsmearError("grid: motion_text without motion")
+            return
+        if not self.motion_text:
+            try:
+                data = Path(self.motion).read_bytes()
+            except FileNotFoundError:
+                raise StarsmearError(f"grid: motion file not found: {self.motion}") from None
+            except OSError as exc:
+                raise StarsmearError(f"grid: cannot read motion file {self.motion}: "
+                                     f"{exc.strerror}") from None
+            try:
+                object.__setattr__(self, "motion_text", data.decode("utf-8"))
+            except UnicodeDecodeError:
+                raise StarsmearError(f"grid: motion file {self.motion} is not UTF-8 text") from None
+        from ..sim.scene import span_s
+
+        for c in self._axis_conditions():
+            sensor = self.for_condition(c).make_sensor()
+            m = self.frame_motion(c, sensor)
+            span = span_s(sensor, max(self.exposures_ms) * 1e-3)
+            interval = self.for_condition(c).frame_interval_ms * 1e-3
+            m.check_covers(-span / 2, (self.frames - 1) * interval + span / 2,
+                           what=f"a condition of {self.frames} frames")
+
+    def motion_profile(self):
+        """The profile of ``motion`` (:class:`sim.motion.MotionProfile`), or None."""
+        if not self.motion:
+            return None
+        from ..sim.motion import parse_motion
+
+        return parse_motion(self.motion_text.encode("utf-8"), self.motion)
+
+    def frame_motion(self, cond: Condition, sensor, exposure_ms: float | None = None):
+        """Frame 0's motion of ``cond``: its constant rate, plus the maneuver file's profile."""
+        from ..sim.attitude import AngularMotion
+
+        prof = self.motion_profile()
+        if prof is None:
+            return AngularMotion.constant(cond.omega_rad_s())
+        from ..sim.motion import sequence_motion
+
+        exp = cond.exposure_ms if exposure_ms is None else exposure_ms
+        return sequence_motion(prof, sensor, exp * 1e-3, cond.omega_rad_s())
+
+    def _motion_max_rate(self) -> float:
+        prof = self.motion_profile()
+        if prof is None:
+            return 0.0
+        from ..sim.motion import ProfileMotion
+
+        return ProfileMotion(prof, 0.0).max_rate_rad_s(0.0, prof.t_end)
 
     def _axis_conditions(self) -> list[Condition]:
         """One condition per combination of the extra axes (rate, exposure, axis first)."""
@@ -257,6 +323,9 @@ class Grid:
         d = asdict(self)
         for meta in ("table", "sweep", "paper_exposures_ms"):
             d.pop(meta, None)
+        if not self.motion:  # a grid without a maneuver keeps its fingerprint
+            d.pop("motion", None)
+            d.pop("motion_text", None)
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     @classmethod
@@ -300,6 +369,8 @@ def load_grid(path: str | Path, **overrides) -> Grid:
     from ..core.tomlfile import read_toml
 
     data = read_toml(path, kind="grid")
+    if isinstance(data.get("motion"), str) and data["motion"]:  # relative to the grid file
+        data["motion"] = str(Path(path).parent / data["motion"])
     data.update({k: v for k, v in overrides.items() if v is not None})
     return Grid.from_mapping(data, source=str(path))
 

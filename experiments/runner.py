@@ -91,16 +91,18 @@ def start_pointing(seed: int) -> tuple[float, float, float]:
 def frame_input(grid: Grid, cond: Condition, k: int, *, sensor=None, catalog=None) -> FrameData:
     """Frame ``k`` of ``cond``: its scene (attitude, motion, stars, epoch) and randomness."""
     from ..catalog.stars import DEFAULT_EPOCH_JYEAR_TT, JULIAN_YEAR_S
-    from ..sim.attitude import AngularMotion, attitude_from_radec_roll, propagate
+    from ..sim.attitude import attitude_from_radec_roll, propagate
     from ..sim.field import stars_in_field
     from ..sim.scene import Scene
 
     sensor = sensor or grid.make_sensor()
     catalog = catalog if catalog is not None else _catalog()
-    motion = AngularMotion.constant(cond.omega_rad_s())
+    motion = grid.frame_motion(cond, sensor)  # constant rate, or with a maneuver file's profile
     C0 = attitude_from_radec_roll(*start_pointing(grid.seed))
     t_k = k * grid.frame_interval_ms * 1e-3
     C = propagate(C0, motion, t_k)
+    if t_k and not motion.is_constant:
+        motion = motion.shifted(t_k)
     # the catalog propagation takes the TT Julian year: frame 0's plus the elapsed seconds; the
     # ISO string only labels the scene (the window path does not read it), so it is advanced
     # with datetime, not a per-frame astropy Time

@@ -35,7 +35,8 @@ from ..core.validate import MAX_RECORDS, MAX_TASKS, whole
 from .grid import Grid
 from .progress import Progress
 
-__all__ = ["run_sweep", "read_records", "parts_dir", "tasks_of", "check_size"]
+__all__ = ["run_sweep", "read_records", "parts_dir", "tasks_of", "check_size", "run_task_list",
+           "prepare_parts", "LostCluster"]
 
 log = logging.getLogger(__name__)
 
@@ -71,9 +72,27 @@ def _part_ok(path: Path) -> bool:
 def _prepare(grid: Grid, results: Path, *, resume: bool, overwrite: bool,
              chunk_frames: int) -> tuple[Path, list, bool]:
     """The parts folder, the task list, and whether this call created the folder."""
-    pdir = parts_dir(results)
     manifest = {"version": MANIFEST_VERSION, "fingerprint": grid.fingerprint(),
                 "grid": asdict(grid), "chunk_frames": chunk_frames}
+    pdir, old, created = prepare_parts(results, manifest, resume=resume, overwrite=overwrite,
+                                       what="grid")
+    if old is not None:
+        chunk_frames = int(old.get("chunk_frames", chunk_frames))
+        _check_task_count(grid, chunk_frames)
+    return pdir, tasks_of(grid, chunk_frames), created
+
+
+def prepare_parts(results: Path, manifest: dict, *, resume: bool, overwrite: bool,
+                  what: str, resume_opt: str = "`resume`",
+                  overwrite_opt: str = "`overwrite`") -> tuple[Path, dict | None, bool]:
+    """The parts folder of ``results`` with its manifest: (folder, the manifest resumed
+    from or None, whether this call created the folder).
+
+    Resuming needs a manifest of the same ``fingerprint``; a fresh run refuses an existing
+    result or unfinished run unless ``overwrite`` (then the old parts are removed; the old
+    result stays until the new one replaces it).
+    """
+    pdir = parts_dir(results)
     mpath = pdir / "manifest.json"
     if resume:
         if not mpath.exists():
@@ -85,23 +104,20 @@ def _prepare(grid: Grid, results: Path, *, resume: bool, overwrite: bool,
         except (OSError, ValueError):
             raise StarsmearError(f"{mpath} is unreadable; cannot resume") from None
         if old.get("fingerprint") != manifest["fingerprint"]:
-            raise StarsmearError(f"{results} was written by a different grid; refusing to resume "
-                                 "(nothing was changed)")
-        chunk_frames = int(old.get("chunk_frames", chunk_frames))
-        _check_task_count(grid, chunk_frames)
-        return pdir, tasks_of(grid, chunk_frames), False
+            raise StarsmearError(f"{results} was written by a different {what}; refusing to "
+                                 "resume (nothing was changed)")
+        return pdir, old, False
     if not overwrite:
         if results.exists():
-            raise StarsmearError(f"{results} already exists; use `resume` to continue it or "
-                                 "`overwrite` to start again")
+            raise StarsmearError(f"{results} already exists; use {resume_opt} to continue it or "
+                                 f"{overwrite_opt} to start again")
         if pdir.exists():
-            raise StarsmearError(f"an unfinished run of {results} is in {pdir}; use `resume` to "
-                                 "continue it or `overwrite` to start again")
+            raise StarsmearError(f"an unfinished run of {results} is in {pdir}; use {resume_opt} "
+                                 f"to continue it or {overwrite_opt} to start again")
     if pdir.exists():
         if not pdir.is_dir():
             raise StarsmearError(f"{pdir} is in the way (not a folder)")
         shutil.rmtree(pdir)
-    # the old results file stays until the new one replaces it (atomically, at the end)
     try:
         pdir.mkdir()
     except OSError as exc:
@@ -111,7 +127,7 @@ def _prepare(grid: Grid, results: Path, *, resume: bool, overwrite: bool,
     except BaseException:
         shutil.rmtree(pdir, ignore_errors=True)
         raise
-    return pdir, tasks_of(grid, chunk_frames), True
+    return pdir, None, True
 
 
 def check_size(grid: Grid, chunk_frames: int = 10) -> None:
@@ -298,9 +314,32 @@ def write_results_file(grid: Grid, results: Path) -> None:
 
 def _run_tasks(grid: Grid, results: Path, pdir: Path, tasks: list, *, workers, scheduler,
                progress, label, force_cluster, warm_workers) -> None:
+    from .runner import run_chunk
+
+    gmap = asdict(grid)
+    conds = grid.conditions()
+    # heaviest first (the longest streaks: rate x exposure), so the last tasks
+    # to finish are short ones and the workers stay busy; results do not depend on it
+    run_task_list(run_chunk, tasks, pdir, args_of=lambda t: (gmap, *t), name_of=_task_name,
+                  key_prefix=grid.fingerprint(),
+                  weight=lambda t: conds[t[0]].rate_deg_s * conds[t[0]].exposure_ms,
+                  workers=workers, scheduler=scheduler, progress=progress, label=label,
+                  force_cluster=force_cluster, warm_workers=warm_workers)
+
+
+def run_task_list(func, tasks: list, pdir: Path, *, args_of, name_of, key_prefix: str,
+                  weight=None, workers: int | None, scheduler: str | None, progress, label: str,
+                  force_cluster: bool = False, warm_workers: bool = True) -> None:
+    """Run ``func(*args_of(task))`` for every task without a finished part, locally or on
+    Dask, writing each result (a JSON list) atomically to ``pdir/<name_of(task)>.json`` as
+    soon as it arrives (the resumable machinery of sweeps, shared with ``render --frames``).
+
+    ``weight(task)`` orders the Dask submissions (heaviest first); one worker (and no
+    ``force_cluster`` or scheduler) runs in this process.
+    """
     missing = []
     for t in tasks:
-        part = pdir / f"{_task_name(t)}.json"
+        part = pdir / f"{name_of(t)}.json"
         if part.exists() and not _part_ok(part):
             log.warning("part %s is corrupt; recomputing it", part)
             part.unlink()
@@ -313,9 +352,6 @@ def _run_tasks(grid: Grid, results: Path, pdir: Path, tasks: list, *, workers, s
     start_method = "spawn"
     if missing and warm_workers and not in_process and scheduler is None and start_warm_forkserver():
         start_method = "forkserver"
-    from .runner import run_chunk
-
-    gmap = asdict(grid)
     bar = Progress(len(tasks), label, done=len(tasks) - len(missing),
                    force=bool(progress))
     if progress is False:
@@ -324,31 +360,29 @@ def _run_tasks(grid: Grid, results: Path, pdir: Path, tasks: list, *, workers, s
     with bar:
         if missing and in_process:
             for t in missing:
-                records = run_chunk(gmap, *t)
-                write_json(pdir / f"{_task_name(t)}.json", records)
+                records = func(*args_of(t))
+                write_json(pdir / f"{name_of(t)}.json", records)
                 bar.advance()
         elif missing:
-            _run_on_dask(grid, gmap, missing, pdir, bar, workers=workers, scheduler=scheduler,
+            if weight is not None:
+                missing = sorted(missing, key=lambda t: -weight(t))
+            _run_on_dask(func, missing, pdir, bar, args_of=args_of, name_of=name_of,
+                         key_prefix=key_prefix, workers=workers, scheduler=scheduler,
                          start_method=start_method)
     log.info("tasks finished in %.1f s", time.monotonic() - t0)
 
 
-def _run_on_dask(grid: Grid, gmap: dict, missing: list, pdir: Path, bar: Progress, *,
-                 workers: int | None, scheduler: str | None, start_method: str) -> None:
+def _run_on_dask(func, missing: list, pdir: Path, bar: Progress, *, args_of, name_of,
+                 key_prefix: str, workers: int | None, scheduler: str | None,
+                 start_method: str) -> None:
     import dask
     from dask.distributed import as_completed
-
-    from .runner import run_chunk
 
     # the method is read whenever a nanny starts a worker process, also when it restarts a lost one
     with dask.config.set({"distributed.worker.multiprocessing-method": start_method}):
         client, cluster = _client(workers, scheduler, spawned=start_method == "spawn")
-        # heaviest first (the longest streaks: rate x exposure), so the last tasks
-        # to finish are short ones and the workers stay busy; results do not depend on it
-        conds = grid.conditions()
-        missing = sorted(missing, key=lambda t: -conds[t[0]].rate_deg_s * conds[t[0]].exposure_ms)
         try:
-            futures = {client.submit(run_chunk, gmap, *t, key=f"{grid.fingerprint()}-{_task_name(t)}",
+            futures = {client.submit(func, *args_of(t), key=f"{key_prefix}-{name_of(t)}",
                                      retries=2, pure=False): t for t in missing}
             for fut in as_completed(futures):
                 t = futures[fut]
@@ -356,7 +390,7 @@ def _run_on_dask(grid: Grid, gmap: dict, missing: list, pdir: Path, bar: Progres
                     records = fut.result()
                 except _lost_errors() as exc:
                     raise LostCluster(_lost_message(exc, scheduler)) from None
-                write_json(pdir / f"{_task_name(t)}.json", records)
+                write_json(pdir / f"{name_of(t)}.json", records)
                 bar.advance()
         except _lost_errors() as exc:
             raise LostCluster(_lost_message(exc, scheduler)) from None

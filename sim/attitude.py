@@ -125,6 +125,21 @@ class AngularMotion:
         """No angular acceleration and no jitter (computed once: the fields are frozen)."""
         return not (np.any(self.accel_rad_s2) or np.any(self.jitter_amp_rad * self.jitter_freq_hz))
 
+    def shifted(self, t0_s: float) -> AngularMotion:
+        """The same motion with its time origin moved to ``t0_s``: omega'(t) = omega(t + t0)."""
+        w = 2 * np.pi * self.jitter_freq_hz
+        return AngularMotion(rate_rad_s=self.rate_rad_s + self.accel_rad_s2 * t0_s,
+                             accel_rad_s2=self.accel_rad_s2, jitter_amp_rad=self.jitter_amp_rad,
+                             jitter_freq_hz=self.jitter_freq_hz,
+                             jitter_phase_rad=self.jitter_phase_rad + w * t0_s)
+
+    def sweep_rad(self, half_t: float) -> float:
+        """An upper bound of the angle turned between t = 0 and t = +-half_t."""
+        w = 2 * np.pi * self.jitter_freq_hz
+        return (np.linalg.norm(self.rate_rad_s) * half_t
+                + 0.5 * np.linalg.norm(self.accel_rad_s2) * half_t ** 2
+                + 2.0 * float(np.linalg.norm(self.jitter_amp_rad * np.minimum(1.0, w * half_t))))
+
     def omega(self, t) -> np.ndarray:
         """Body rate (..., 3) in rad/s at times t (s)."""
         t = np.asarray(t, dtype=float)[..., None]
@@ -166,14 +181,68 @@ def _rotated(C_ref, w, t, out):
             out[i, 2, j] = R20 * c0 + R21 * c1 + R22 * c2
 
 
+@njit(cache=True, fastmath=False)
+def _chain(C, R, out):
+    """Compiled: ``out[0] = C``, ``out[i + 1] = R[i] @ out[i]``."""
+    out[0] = C
+    for i in range(R.shape[0]):
+        for r in range(3):
+            for j in range(3):
+                out[i + 1, r, j] = (R[i, r, 0] * out[i, 0, j] + R[i, r, 1] * out[i, 1, j]
+                                    + R[i, r, 2] * out[i, 2, j])
+
+
+_BLOCK_STEPS = 1 << 16
+
+
+def _steps(motion, edges_from: np.ndarray, h: np.ndarray, sign: float) -> np.ndarray:
+    """Rotation matrices of midpoint steps of length ``h`` from ``edges_from`` (|t|) outwards."""
+    mids = sign * (edges_from + 0.5 * h)
+    rotvec = -motion.omega(mids) * (sign * h)[:, None]
+    return Rotation.from_rotvec(rotvec).as_matrix()
+
+
+def _integrated(C_ref: np.ndarray, motion, sign: float, tau: np.ndarray,
+                max_step_s: float) -> np.ndarray:
+    """Attitudes at times ``sign * tau`` (tau >= 0): the midpoint rule on the grid of steps
+    h = max_step_s from t = 0, then one midpoint step (shorter than h) from the grid point
+    below each time to it.  The grid does not depend on the other times asked for, so an
+    attitude is the same in any batch (a sequence cut into tasks); it is built in blocks
+    (memory independent of the span)."""
+    h = float(max_step_s)
+    j = np.floor(tau / h).astype(np.int64)
+    n = int(j.max()) + 1
+    order = np.argsort(j, kind="stable")
+    base = np.empty((len(tau), 3, 3))
+    C = np.ascontiguousarray(C_ref, dtype=float)
+    pos = 0
+    for start in range(0, n, _BLOCK_STEPS):
+        if pos >= len(tau):
+            break
+        stop = min(n, start + _BLOCK_STEPS)
+        R = _steps(motion, h * np.arange(start, stop), np.full(stop - start, h), sign)
+        grid = np.empty((stop - start + 1, 3, 3))
+        _chain(C, R, grid)
+        end = pos + int(np.searchsorted(j[order[pos:]], stop))
+        sel = order[pos:end]
+        base[sel] = grid[j[sel] - start]
+        C, pos = grid[-1].copy(), end
+    rest = tau - j * h
+    last = _steps(motion, j * h, rest, sign)
+    return np.einsum("nij,njk->nik", last, base)
+
+
 def propagate(C_ref: np.ndarray, motion: AngularMotion, t, *, max_step_s: float = 2e-4) -> np.ndarray:
     """Attitudes (..., 3, 3) at times ``t`` (s from the reference instant).
 
     Constant rate: the exact rotation ``C(t) = R(-omega t) C_ref`` (Rodrigues'
     formula, compiled; within 4e-16 of scipy's rotation-vector matrices).  Otherwise
-    the body rate is integrated with the midpoint rule on steps of at most
+    the body rate is integrated with the midpoint rule on steps of
     ``max_step_s`` (second-order; the error is far below 1e-6 px for the
-    rates and accelerations of star trackers).
+    rates and accelerations of star trackers), vectorised: one uniform grid
+    from t = 0 outwards, one last step to each time.  ``motion`` is anything
+    with ``omega(t)`` and ``is_constant`` (an :class:`AngularMotion`, or a
+    :class:`sim.motion.ProfileMotion`).
     """
     C_ref = np.asarray(C_ref, dtype=float)
     t = np.asarray(t, dtype=float)
@@ -184,23 +253,8 @@ def propagate(C_ref: np.ndarray, motion: AngularMotion, t, *, max_step_s: float 
                  np.ascontiguousarray(flat), out)
         return out.reshape(t.shape + (3, 3))
     out = np.empty((flat.size, 3, 3))
-    # integrate outwards from t = 0 in both directions, visiting sorted times
-    order = np.argsort(flat)
-    for sign in (1.0, -1.0):
-        idx = order[flat[order] >= 0] if sign > 0 else order[flat[order] < 0][::-1]
-        C = C_ref.copy()
-        t_now = 0.0
-        for i in idx:
-            target = flat[i]
-            span = target - t_now
-            n = max(1, int(np.ceil(abs(span) / max_step_s)))
-            if span != 0.0:
-                edges = t_now + span * np.arange(n + 1) / n
-                mids = 0.5 * (edges[:-1] + edges[1:])
-                dts = np.diff(edges)
-                steps = Rotation.from_rotvec(-motion.omega(mids) * dts[:, None]).as_matrix()
-                for R in steps:
-                    C = R @ C
-            t_now = target
-            out[i] = C
+    for sign in (1.0, -1.0):  # outwards from t = 0 in both directions
+        sel = np.flatnonzero(flat >= 0) if sign > 0 else np.flatnonzero(flat < 0)
+        if sel.size:
+            out[sel] = _integrated(C_ref, motion, sign, np.abs(flat[sel]), max_step_s)
     return out.reshape(t.shape + (3, 3))

@@ -76,10 +76,7 @@ def stars_in_field(catalog: StarTable, C_mid: np.ndarray, sensor: Sensor, *, epo
     if margin_px is None:
         margin_px = 5.0 * sensor.psf_sigma_px + 2.0
     half_t = exposure_s / 2.0
-    w = 2 * np.pi * motion.jitter_freq_hz
-    sweep = (np.linalg.norm(motion.rate_rad_s) * half_t
-             + 0.5 * np.linalg.norm(motion.accel_rad_s2) * half_t ** 2
-             + 2.0 * float(np.linalg.norm(motion.jitter_amp_rad * np.minimum(1.0, w * half_t))))
+    sweep = motion.sweep_rad(half_t)
     radius = _field_radius(sensor) + sweep + margin_px * sensor.pixel_angle_rad * 1.5
     idx = cone_search(catalog, C_mid[2], radius, epoch=epoch)
     if max_vmag is not None:

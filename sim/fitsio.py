@@ -7,7 +7,11 @@ FITS layout:
   (:func:`sim.wcs.wcs_header`, 1-based CRPIX); ``DATE-OBS`` (mid-exposure),
   ``EXPTIME`` (s), ``RATE_X/Y/Z`` (deg/s), ``SEED``; the sensor as
   ``HIERARCH SENSOR <FIELD>`` cards and the motion's acceleration / jitter as
-  ``HIERARCH MOTION <NAME>_<AXIS>`` cards (SI units, as in the dataclasses).
+  ``HIERARCH MOTION <NAME>_<AXIS>`` cards (SI units, as in the dataclasses); a
+  maneuver from a file (:mod:`sim.motion`) adds ``MOTFILE`` (its name), ``MOTSHA``
+  (the SHA-256 of its bytes, 16 hex digits) and ``MOTTIME`` (the profile time of the
+  mid-exposure); ``RATE_X/Y/Z`` are then the rate at mid-exposure and the ``MOTION
+  ACCEL`` cards the acceleration there (the jitter cards are zero: the file has it).
 * Extension ``TRUTH``: binary table of :data:`sim.frame.TRUTH_DTYPE`
   (pixel columns 0-based, the project convention).
 * Extension ``ATTITUDE``: (3, 3, 3) float64 image, the ICRS -> sensor
@@ -46,6 +50,11 @@ def _frame_cards(frame: Frame) -> list[tuple]:
     for axis, w in zip("XYZ", np.degrees(frame.motion.rate_rad_s)):
         cards.append((f"RATE_{axis}", float(np.round(w, 12)),
                       f"[deg/s] body rate about sensor {axis.lower()}"))
+    profile = getattr(frame.motion, "profile", None)
+    if profile is not None:  # a maneuver from a file (sim.motion): which file, and where in it
+        cards.append(("MOTFILE", profile.name[-60:], "motion profile file"))
+        cards.append(("MOTSHA", profile.digest, "SHA-256 of the motion file (first 16 hex)"))
+        cards.append(("MOTTIME", float(frame.motion.offset_s), "[s] profile time of mid-exposure"))
     cards.append(("SEED", -1 if frame.seed is None else int(frame.seed),
                   "noise seed (-1: none given)"))
     cards.append(("IDEAL", bool(frame.ideal), "expected electrons, no noise/quantisation"))

@@ -21,19 +21,16 @@ from .camera import unproject
 from .field import FieldStars
 from .sensor import Sensor
 
-__all__ = ["Scene", "scene_sequence", "scene_sensor", "shift_motion", "epoch_plus"]
+__all__ = ["Scene", "scene_sequence", "sequence_attitudes", "sequence_times", "span_s",
+           "scene_sensor", "shift_motion", "epoch_plus"]
 
 log = logging.getLogger(__name__)
 
 
 
-def shift_motion(motion: AngularMotion, t0_s: float) -> AngularMotion:
+def shift_motion(motion, t0_s: float):
     """The same motion with its time origin moved to ``t0_s``: omega'(t) = omega(t + t0)."""
-    w = 2 * np.pi * motion.jitter_freq_hz
-    return AngularMotion(rate_rad_s=motion.rate_rad_s + motion.accel_rad_s2 * t0_s,
-                         accel_rad_s2=motion.accel_rad_s2, jitter_amp_rad=motion.jitter_amp_rad,
-                         jitter_freq_hz=motion.jitter_freq_hz,
-                         jitter_phase_rad=motion.jitter_phase_rad + w * t0_s)
+    return motion.shifted(t0_s)
 
 
 def epoch_plus(epoch: str, dt_s: float) -> str:
@@ -145,7 +142,7 @@ class Scene:
         epoch = epoch or DEFAULT_EPOCH
         C = attitude_from_radec_roll(ra_rad, dec_rad, roll_rad)
         stars = stars_in_field(catalog, C, sensor, epoch=epoch, motion=motion,
-                               exposure_s=_span_s(sensor, exposure_s), max_vmag=max_vmag)
+                               exposure_s=span_s(sensor, exposure_s), max_vmag=max_vmag)
         return cls(attitude=C, stars=stars, exposure_s=exposure_s, motion=motion, epoch=epoch,
                    guide_mag_range=guide_mag_range, sensor=sensor)
 
@@ -206,41 +203,71 @@ def scene_sensor(scene: Scene, sensor: Sensor | None) -> Sensor:
     return sensor
 
 
-def _span_s(sensor: Sensor, exposure_s: float) -> float:
+def span_s(sensor: Sensor, exposure_s: float) -> float:
     """Time span a frame's light arrives over (exposure + rolling-shutter read-out)."""
     return exposure_s + (sensor.height_px - 1) * sensor.row_readout_us * 1e-6
+
+
+_span_s = span_s
+
+
+def sequence_times(frames: int, interval_s: float) -> np.ndarray:
+    """Mid-exposure times (s from frame 0's) of a sequence's frames."""
+    return np.arange(frames) * interval_s
+
+
+def sequence_attitudes(ra_rad: float, dec_rad: float, roll_rad: float, motion, t) -> np.ndarray:
+    """Mid-exposure attitudes (n, 3, 3) at times ``t`` of one continuous rotation (frame 0's
+    pointing at t = 0); frame k's does not depend on which other frames are asked for."""
+    C0 = attitude_from_radec_roll(ra_rad, dec_rad, roll_rad)
+    t = np.asarray(t, dtype=float)
+    if t.size == 1 and t[0] == 0:
+        return C0[None]
+    return propagate(C0, motion or AngularMotion(), t)
 
 
 def scene_sequence(ra_rad: float, dec_rad: float, roll_rad: float = 0.0, *, sensor: Sensor,
                    exposure_s: float, frames: int, interval_s: float,
                    motion: AngularMotion | None = None, epoch: str | None = None,
-                   catalog=None, max_vmag: float | None = None) -> list[Scene]:
-    """Scenes of ``frames`` exposures of one continuous rotation.
+                   catalog=None, max_vmag: float | None = None, first: int = 0,
+                   stop: int | None = None, attitudes: np.ndarray | None = None) -> list[Scene]:
+    """Scenes of ``frames`` exposures of one continuous rotation (those of ``first`` to
+    ``stop``, default all).
 
     Frame 0 is centred on the given pointing and epoch; frame k's mid-exposure
-    is ``k * interval_s`` later, its attitude propagated along ``motion``.
+    is ``k * interval_s`` later, its attitude propagated along ``motion``
+    (:func:`sequence_attitudes`; ``attitudes`` gives those of frames first..stop
+    when already computed).  ``motion`` may be a :class:`sim.motion.ProfileMotion`
+    (referenced to frame 0's mid-exposure), which must cover every frame's exposure.
     """
     if frames < 1:
         raise StarsmearError(f"`frames` must be at least 1, got {frames}")
     if frames > 1 and (not np.isfinite(interval_s) or interval_s < exposure_s):
         raise StarsmearError("the frame interval must be finite and at least the exposure")
+    stop = frames if stop is None else stop
+    if not 0 <= first < stop <= frames:
+        raise StarsmearError(f"frames {first} to {stop} are not within 0 to {frames}")
+    motion = motion or AngularMotion()
+    span = span_s(sensor, exposure_s)
+    t_all = sequence_times(frames, interval_s)
+    if hasattr(motion, "check_covers"):
+        motion.check_covers(-span / 2, float(t_all[-1]) + span / 2,
+                            what=f"a sequence of {frames} frames")
     if catalog is None:
         from ..catalog.load import load_catalog
         catalog = load_catalog()
     from .field import stars_in_field
 
-    motion = motion or AngularMotion()
     epoch = epoch or DEFAULT_EPOCH
-    C0 = attitude_from_radec_roll(ra_rad, dec_rad, roll_rad)
-    t = np.arange(frames) * interval_s
-    Cs = propagate(C0, motion, t) if frames > 1 else C0[None]
+    t = t_all[first:stop]
+    Cs = sequence_attitudes(ra_rad, dec_rad, roll_rad, motion, t) if attitudes is None \
+        else np.asarray(attitudes, dtype=float)
     labels, jyears = _sequence_epochs(epoch, t)
     out = []
-    for k in range(frames):
+    for k in range(len(t)):
         m = shift_motion(motion, float(t[k]))
-        ep = labels[k]
         stars = stars_in_field(catalog, Cs[k], sensor, epoch=float(jyears[k]), motion=m,
-                               exposure_s=_span_s(sensor, exposure_s), max_vmag=max_vmag)
-        out.append(Scene(attitude=Cs[k], stars=stars, exposure_s=exposure_s, motion=m, epoch=ep,
-                         sensor=sensor))
+                               exposure_s=span, max_vmag=max_vmag)
+        out.append(Scene(attitude=Cs[k], stars=stars, exposure_s=exposure_s, motion=m,
+                         epoch=labels[k], sensor=sensor))
     return out
