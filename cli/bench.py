@@ -34,6 +34,11 @@ def add_arguments(p) -> None:
                    help="frames per task (default 10)")
     g.add_argument("--sweep-methods", default="simple,traditional,streak,mlfit",
                    metavar="M1,M2,...", help="methods of the timed sweeps")
+    g = p.add_argument_group("sections frames and dataset (render --frames, fresh processes)")
+    g.add_argument("--dataset-frames", default="200,1000,2000", metavar="N[,N2,...]",
+                   help="sequence lengths of the 1 vs 2 worker runs (default 200,1000,2000)")
+    g.add_argument("--frames-repeats", type=int, default=None, metavar="R",
+                   help="repeats of every fresh-process run (default: frames 3, dataset 1)")
     g = p.add_argument_group("section calibrate (the reproduction's calibration scan)")
     g.add_argument("--calibrate-frames", type=int, default=40, metavar="N",
                    help="frames of the calibrated cell (default 40)")
@@ -71,6 +76,10 @@ def run(args) -> int:
     if args.reproduce_frames is not None:
         validate.whole("--reproduce-frames", args.reproduce_frames, minimum=1,
                        maximum=validate.MAX_FRAMES)
+    for n in _list(args.dataset_frames, int):
+        validate.whole("--dataset-frames", n, minimum=2, maximum=validate.MAX_FRAMES)
+    if args.frames_repeats is not None:
+        validate.whole("--frames-repeats", args.frames_repeats, minimum=1)
     check_output(args.output)
     opts = BenchOptions(
         quick=args.quick, seed=args.seed, reproduce_frames=args.reproduce_frames,
@@ -78,7 +87,8 @@ def run(args) -> int:
         sweep_repeats=args.sweep_repeats, sweep_chunk_frames=args.sweep_chunk_frames,
         sweep_methods=tuple(m for m in args.sweep_methods.split(",") if m),
         calibrate_frames=args.calibrate_frames, calibrate_q_e=_list(args.calibrate_q),
-        calibrate_ppm=_list(args.calibrate_ppm), calibrate_workers=args.calibrate_workers)
+        calibrate_ppm=_list(args.calibrate_ppm), calibrate_workers=args.calibrate_workers,
+        dataset_frames=_list(args.dataset_frames, int), frames_repeats=args.frames_repeats)
     text = to_markdown(run_sections(sections, opts), opts)
     with atomic_write(args.output) as tmp:
         tmp.write_text(text)

@@ -135,6 +135,18 @@ def index_row(frame, k: int, path: Path, prof) -> dict:
     return row
 
 
+_CATALOG: list = []
+
+
+def _catalog():
+    """The default catalog, loaded once per process (its KD-tree is cached on it)."""
+    if not _CATALOG:
+        from ..catalog.load import load_catalog
+
+        _CATALOG.append(load_catalog())
+    return _CATALOG[0]
+
+
 def render_chunk(job_map: dict, first: int, stop: int, attitudes) -> list[dict]:
     """Render and write frames [first, stop) of the job; their index rows."""
     from ..sim.fitsio import write_fits
@@ -149,7 +161,7 @@ def render_chunk(job_map: dict, first: int, stop: int, attitudes) -> list[dict]:
                             np.radians(job.roll_deg), sensor=sensor,
                             exposure_s=job.exposure_ms * 1e-3, frames=job.frames,
                             interval_s=job.interval_ms * 1e-3, motion=motion, epoch=job.epoch,
-                            first=first, stop=stop, attitudes=attitudes)
+                            catalog=_catalog(), first=first, stop=stop, attitudes=attitudes)
     rows = []
     for k, scene in zip(range(first, stop), scenes):
         # frame k's noise: SeedSequence([seed, k]) -- independent streams, reproducible

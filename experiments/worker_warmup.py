@@ -1,6 +1,6 @@
 """Warm start of the local sweep workers (imported by the forkserver, not by users).
 
-A local ``starsmear sweep`` starts its Dask workers from a multiprocessing
+A local ``starsmear sweep`` (or ``render --frames --workers``) starts its Dask workers from a multiprocessing
 *forkserver* that imports this module once.  Importing it loads what every
 task needs — Dask's worker code, the simulator and the extractors, the
 catalog — and runs one small frame through every extraction method, so the
@@ -35,10 +35,32 @@ def warm_up() -> bool:
 
         grid = Grid(rates_deg_s=(3.0,), exposures_ms=(50.0,), methods=tuple(METHODS), frames=1)
         run_chunk(asdict(grid), 0, 0, 1)
+        _warm_render()
     except Exception as exc:  # pragma: no cover - only speed is lost
         log.debug("worker warm-up failed: %s", exc)
         return False
     return True
+
+
+def _warm_render() -> None:
+    """The whole-frame path of ``render --frames`` workers: the catalog and its KD-tree,
+    one small smeared frame and its FITS bytes (to the null device)."""
+    import os
+
+    import numpy as np
+
+    from ..sim.attitude import AngularMotion
+    from ..sim.fitsio import write_fits
+    from ..sim.render import render
+    from ..sim.scene import scene_sequence
+    from ..sim.sensor import Sensor
+    from .dataset import _catalog
+
+    sensor = Sensor()
+    scene = scene_sequence(1.0, 0.5, sensor=sensor, exposure_s=0.05, frames=1, interval_s=0.05,
+                           motion=AngularMotion.constant(np.radians([3.0, 0.0, 0.0])),
+                           catalog=_catalog(), max_vmag=4.0)[0]
+    write_fits(render(scene, sensor, rng=0), os.devnull)
 
 
 WARM = warm_up()

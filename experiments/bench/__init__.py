@@ -9,8 +9,8 @@ repeated runs (wall time, ``time.perf_counter``); ratios are of medians.  A sect
 module here with ``run_section(options, sensor) -> list[Table]``; the library returns the
 tables (and their Markdown, :func:`to_markdown`), the CLI prints and writes them.
 
-Sections (the default list is :data:`DEFAULT_SECTIONS`; ``sweep`` and ``calibrate`` take
-minutes and run only when named):
+Sections (the default list is :data:`DEFAULT_SECTIONS`; ``sweep``, ``dataset`` and ``calibrate``
+take minutes and run only when named):
 
 ``render``
     the renderer stage by stage: whole frame and windows against their targets, and the
@@ -27,8 +27,12 @@ minutes and run only when named):
     every method's rms error / CRLB along and across the streak vs rate and magnitude;
 ``reproduce``
     the wall time of ``starsmear reproduce --frames N``;
+``frames``
+    ``render --frames K`` end to end vs LOST's generator and the kernel (:mod:`.frames`);
 ``sweep`` (opt-in)
     ``starsmear sweep`` with 1 vs 2 local workers in fresh processes (:mod:`.sweep`);
+``dataset`` (opt-in)
+    ``render --frames N`` with 1 vs 2 local workers, N = 200 ... (:mod:`.dataset`);
 ``calibrate`` (opt-in, an experiment)
     the reproduction's calibration scan (:mod:`experiments.calibrate`).
 
@@ -53,12 +57,12 @@ __all__ = ["SECTIONS", "DEFAULT_SECTIONS", "BenchOptions", "Table", "run_section
 #: section name -> its module (under starsmear.experiments.bench), in report order
 SECTIONS: dict[str, str] = {
     "render": "render", "peers": "peers", "templates": "templates", "extract": "extraction",
-    "fullframe": "fullframe", "crlb": "crlb", "reproduce": "reproduce", "sweep": "sweep",
-    "calibrate": "calibrate",
+    "fullframe": "fullframe", "crlb": "crlb", "reproduce": "reproduce", "frames": "frames",
+    "sweep": "sweep", "dataset": "dataset", "calibrate": "calibrate",
 }
 #: what ``starsmear bench`` runs without ``--sections`` (not the long sweep and calibrate)
 DEFAULT_SECTIONS: tuple[str, ...] = ("render", "peers", "templates", "extract", "fullframe",
-                                     "crlb", "reproduce")
+                                     "crlb", "reproduce", "frames")
 
 
 def check_sections(sections: Sequence[str]) -> tuple[str, ...]:

@@ -30,6 +30,9 @@ class BenchOptions:
     sweep_methods : methods of the timed sweeps
     calibrate_frames, calibrate_q_e, calibrate_ppm, calibrate_workers : the calibration scan
         (:func:`experiments.calibrate.calibration_scan`)
+    dataset_frames : sequence lengths of the timed ``render --frames N --workers W``
+    frames_repeats : repeats of the fresh-process runs of ``frames`` / ``dataset``
+        (None: 3 / 1, quick 1)
     """
 
     quick: bool = False
@@ -45,6 +48,8 @@ class BenchOptions:
     calibrate_q_e: tuple[float, ...] = (36000.0, 40000.0, 44000.0, 48000.0, 100000.0)
     calibrate_ppm: tuple[float, ...] = (0.0, 1700.0, 1850.0)
     calibrate_workers: int = 1
+    dataset_frames: tuple[int, ...] = (200, 1000, 2000)
+    frames_repeats: int | None = None
 
     def n_repeats(self, full: int = 9, quick: int = 3) -> int:
         """Repeats of a timing (its median is reported): ``repeats`` if given."""

@@ -1,0 +1,123 @@
+"""Section ``dataset`` (opt-in: minutes): ``render --frames N`` on 1 vs 2 workers.
+
+Each configuration is the real command (``starsmear render --frames N [--workers W]``,
+:func:`experiments.dataset.render_frames`) in a fresh process, one thread each, timed end to
+end (imports, catalog, cluster start, every FITS file and the index), interleaved:
+
+* ``--workers 1``: in this process, no cluster (the default);
+* a local Dask cluster of 1 worker (the same code path as 2: Dask's own scaling);
+* ``--workers 2``: a local Dask cluster of 2 workers forked from the warm forkserver.
+
+Sizes: :attr:`BenchOptions.dataset_frames` (default 200, 1000, 2000; ``--dataset-frames``),
+the scene of the ``frames`` section.  A straight-line fit of wall time against frames gives
+each configuration's start-up and per-frame cost; with the Dask per-task overhead of a
+trivial task, that makes the 10^6-frame estimate.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from ..sweep import ONE_THREAD_VARS
+from ._common import BenchOptions, Table
+from .frames import ours_command
+
+log = logging.getLogger(__name__)
+
+__all__ = ["run_section", "CONFIGS"]
+
+_ONE_THREAD = {k: "1" for k in ONE_THREAD_VARS}
+
+_CLUSTER1 = """
+import sys
+from ..dataset import FrameJob, render_frames
+job = FrameJob(ra_deg=80.0, dec_deg=30.0, rate_deg_s=(3.0, 0.0, 0.0), exposure_ms=50.0,
+               interval_ms=50.0, frames=int(sys.argv[1]), seed=int(sys.argv[2]),
+               output=sys.argv[3])
+render_frames(job, workers=1, force_cluster=True, progress=False)
+"""
+
+CONFIGS = (  # (label, workers, local cluster)
+    ("`--workers 1`: in-process, no cluster", 1, False),
+    ("local Dask cluster, 1 worker", 1, True),
+    ("`--workers 2`: local Dask cluster, 2 workers", 2, True),
+)
+
+
+def _run(frames: int, workers: int, cluster: bool, out: Path, seed: int) -> float:
+    if cluster and workers == 1:
+        cmd = [sys.executable, "-c", _CLUSTER1.replace("from ..", "from starsmear.experiments."),
+               str(frames), str(seed), str(out)]
+    else:
+        cmd = ours_command(frames, out, seed) + (["--workers", str(workers)] if workers > 1
+                                                 else [])
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, capture_output=True, env={**os.environ, **_ONE_THREAD})
+    return time.perf_counter() - t0
+
+
+def run_section(opts: BenchOptions, sensor=None) -> list[Table]:
+    from .sweep import task_overhead_s
+
+    sizes = list(opts.dataset_frames)
+    repeats = opts.frames_repeats or 1
+    med: dict = {}
+    tables = []
+    with tempfile.TemporaryDirectory() as d:
+        for n in sizes:
+            times: list[list[float]] = [[] for _ in CONFIGS]
+            for r in range(repeats):
+                for i, (label, w, cluster) in enumerate(CONFIGS):
+                    log.info("dataset: %d frames, repeat %d, %s", n, r + 1, label)
+                    out = Path(d) / f"n{n}r{r}c{i}" / "F.fits"
+                    out.parent.mkdir()
+                    times[i].append(_run(n, w, cluster, out, opts.seed))
+                    shutil.rmtree(out.parent)
+            m = [statistics.median(t) for t in times]
+            med.update({(i, n): v for i, v in enumerate(m)})
+            rows = [(label, v, 1e3 * v / n) for (label, *_), v in zip(CONFIGS, m)]
+            rows += [("speed-up, 2 workers vs in-process", f"{m[0] / m[2]:.2f}×", None),
+                     ("speed-up, 2 workers vs 1-worker cluster", f"{m[1] / m[2]:.2f}×", None)]
+            tables.append(Table(
+                title=f"{n} frames (median of {repeats})",
+                columns=(f"render --frames {n}", "wall time (s)", "per frame (ms)"),
+                rows=tuple(rows), formats=("", lambda v: v if isinstance(v, str) else f"{v:.2f}",
+                                           lambda v: "" if v is None else f"{v:.1f}"),
+                align="lrr", level=3))
+    fits = []
+    if len(sizes) > 1:
+        rows = []
+        for i, (label, *_) in enumerate(CONFIGS):
+            slope, icpt = statistics.linear_regression(sizes, [med[(i, n)] for n in sizes])
+            fits.append((icpt, slope))
+            rows.append((label, icpt, 1e3 * slope))
+        tables.append(Table(
+            title="Start-up and per-frame cost (straight-line fit over the sizes)",
+            columns=("configuration", "start-up (s)", "per frame (ms)"), rows=tuple(rows),
+            formats=("", ".2f", ".1f"), align="lrr", level=3,
+            notes=(f"marginal speed-up of 2 workers: {fits[0][1] / fits[2][1]:.2f}× against "
+                   f"in-process, {fits[1][1] / fits[2][1]:.2f}× against the 1-worker cluster",)))
+    log.info("dataset: Dask per-task overhead")
+    ovh = task_overhead_s()
+    per_frame = fits[0][1] if fits else med[(0, sizes[-1])] / sizes[-1]
+    chunk = 10
+    tasks = 1e6 / chunk
+    tables.append(Table(title="Overheads and 10^6 frames", columns=(), rows=(), level=3, notes=(
+        f"Per frame (one core, end to end): {1e3 * per_frame:.1f} ms. Dask per-task overhead "
+        f"(2-process local cluster, trivial task): {1e3 * ovh:.2f} ms, "
+        f"{100 * ovh / (per_frame * chunk):.2f} % of a {chunk}-frame task.",
+        f"10^6 frames = {tasks:.0f} tasks = {per_frame * 1e6 / 3600:.1f} core-hours "
+        f"(+{ovh * tasks / 3600:.2f} h of scheduler time, serial), 2.1 TB of FITS; on 100 "
+        f"cores ≈ {per_frame * 1e6 / 100 / 3600:.2f} h if the shared file system keeps up "
+        f"({2.1 * 100 / per_frame:.0f} MB/s at 100 cores).")))
+    tables.insert(0, Table(title="Datasets: render --frames N on 1 vs 2 workers (fresh "
+                                 "processes)", columns=(), rows=()))
+    return tables

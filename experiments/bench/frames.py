@@ -1,0 +1,145 @@
+"""Section ``frames``: end-to-end frame production against LOST's generator and the kernel.
+
+One scene for all three: RA 80, Dec 30, roll 0, 3 deg/s, 50 ms, the default 1024^2 sensor
+(20.1 deg field, PSF sigma 0.98 px), shot and read noise.
+
+* ours end to end: ``starsmear render --frames K`` in a fresh process (each FITS frame
+  with its WCS, TRUTH and ATTITUDE, and the index), K = 10 and 50; the per-frame *slope*
+  (t50 - t10) / 40 cancels the start-up;
+* the kernel alone: :func:`sim.render.render` of frame 0's scene, in this process (median);
+* LOST (UWCubeSat/lost, C++): ``lost pipeline --generate K`` with the same pointing,
+  field, resolution, exposure, blur of 3 deg/s in RA, PSF sigma and a fixed seed, K = 10
+  and 50, the same slope.  LOST is not part of this project: build it outside (its own
+  README; ``make release``) and point ``STARSMEAR_LOST`` at the ``lost`` binary (it is run
+  in the binary's folder, where its ``bright-star-catalog.tsv`` lies), or put ``lost`` on
+  PATH.  When it is absent the table says so.
+
+LOST's generator keeps its images in memory (nothing written unless asked to plot); ours
+writes every file.  Its catalog is the Yale Bright Star Catalog (~9,000 stars to V 6.5),
+ours Hipparcos-2 (118,000 stars, all drawn), so ours draws ~15x more stars a frame.
+Every process has one thread (``OMP_NUM_THREADS=1``); the runs are interleaved.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..sweep import ONE_THREAD_VARS
+from ._common import BenchOptions, Table, median_time
+
+log = logging.getLogger(__name__)
+
+__all__ = ["run_section", "find_lost", "lost_command", "ours_command", "TARGET_MS",
+           "TARGET_VS_LOST"]
+
+TARGET_MS = 25.0
+TARGET_VS_LOST = 4.0
+RA, DEC, RATE_DEG_S, EXPOSURE_MS = 80.0, 30.0, 3.0, 50.0
+SIZES = (10, 50)
+_ONE_THREAD = {k: "1" for k in ONE_THREAD_VARS}
+
+
+def find_lost() -> Path | None:
+    """The LOST binary: ``$STARSMEAR_LOST``, else ``lost`` on PATH, else None."""
+    env = os.environ.get("STARSMEAR_LOST")
+    if env:
+        p = Path(env)
+        return p if p.is_file() and os.access(p, os.X_OK) else None
+    found = shutil.which("lost")
+    return Path(found) if found else None
+
+
+def lost_command(binary: Path, frames: int, sensor, seed: int) -> list[str]:
+    fov = 2 * math.degrees(math.atan(sensor.width_px * sensor.pixel_pitch_um * 1e-3 / 2
+                                     / sensor.focal_length_mm))
+    return [str(binary), "pipeline", "--generate", str(frames), "--fov", f"{fov:.6f}",
+            "--generate-x-resolution", str(sensor.width_px),
+            "--generate-y-resolution", str(sensor.height_px),
+            "--generate-ra", str(RA), "--generate-de", str(DEC), "--generate-roll", "0",
+            "--generate-exposure", str(EXPOSURE_MS * 1e-3),
+            "--generate-blur-ra", str(RATE_DEG_S),
+            "--generate-spread-stddev", f"{sensor.psf_sigma_px:.6f}",
+            "--generate-seed", str(seed), "--generate-time-based-seed", "false"]
+
+
+def ours_command(frames: int, out: Path, seed: int) -> list[str]:
+    return [sys.executable, "-m", "starsmear", "render", "--ra", str(RA), "--dec", str(DEC),
+            "--rate", f"{RATE_DEG_S},0,0", "--exposure-ms", str(EXPOSURE_MS),
+            "--frames", str(frames), "--seed", str(seed), "-o", str(out)]
+
+
+def _wall(cmd: list[str], cwd: Path | None = None) -> float:
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, capture_output=True, cwd=cwd,
+                   env={**os.environ, **_ONE_THREAD})
+    return time.perf_counter() - t0
+
+
+def _kernel_s(sensor, seed: int, repeats: int) -> tuple[float, int]:
+    from ...sim.attitude import AngularMotion
+    from ...sim.render import render
+    from ...sim.scene import scene_sequence
+    from ..dataset import _catalog
+
+    scene = scene_sequence(math.radians(RA), math.radians(DEC), sensor=sensor,
+                           exposure_s=EXPOSURE_MS * 1e-3, frames=1, interval_s=EXPOSURE_MS * 1e-3,
+                           motion=AngularMotion.constant(np.radians([RATE_DEG_S, 0, 0])),
+                           catalog=_catalog())[0]
+    n = len(render(scene, sensor, rng=seed).truth)
+    return median_time(lambda: render(scene, sensor, rng=seed), repeats), n
+
+
+def run_section(opts: BenchOptions, sensor) -> list[Table]:
+    repeats = opts.frames_repeats or (1 if opts.quick else 3)
+    lost = find_lost()
+    ours: dict[int, list[float]] = {k: [] for k in SIZES}
+    theirs: dict[int, list[float]] = {k: [] for k in SIZES}
+    with tempfile.TemporaryDirectory() as d:
+        for r in range(repeats):  # interleaved: all see the same machine load
+            for k in SIZES:
+                log.info("frames: repeat %d, %d frames", r + 1, k)
+                out = Path(d) / f"r{r}k{k}" / "F.fits"
+                out.parent.mkdir()
+                ours[k].append(_wall(ours_command(k, out, opts.seed)))
+                shutil.rmtree(out.parent)
+                if lost is not None:
+                    theirs[k].append(_wall(lost_command(lost, k, sensor, opts.seed),
+                                           cwd=lost.parent))
+    t_kernel, n_stars = _kernel_s(sensor, opts.seed, opts.n_repeats())
+    med = {k: statistics.median(v) for k, v in ours.items()}
+    slope = (med[SIZES[1]] - med[SIZES[0]]) / (SIZES[1] - SIZES[0])
+    rows = [(f"ours: `starsmear render --frames K` end to end ({n_stars} stars a frame)",
+             med[SIZES[0]], med[SIZES[1]], 1e3 * slope, 1.0),
+            ("ours: the kernel alone (`sim.render.render`, in-process median)", None, None,
+             1e3 * t_kernel, t_kernel / slope)]
+    notes = [f"Target: end to end ≤ {TARGET_MS:g} ms a frame on one core and ≥ "
+             f"{TARGET_VS_LOST:g}× faster than LOST's generator. Slope = (t{SIZES[1]} - "
+             f"t{SIZES[0]}) / {SIZES[1] - SIZES[0]} of the medians of {repeats} fresh "
+             "processes each."]
+    if lost is not None:
+        lm = {k: statistics.median(v) for k, v in theirs.items()}
+        ls = (lm[SIZES[1]] - lm[SIZES[0]]) / (SIZES[1] - SIZES[0])
+        rows.append((f"LOST `pipeline --generate K` ({lost})", lm[SIZES[0]], lm[SIZES[1]],
+                     1e3 * ls, ls / slope))
+        notes.append(f"ours end to end is {ls / slope:.2f}× faster than LOST's generator "
+                     f"per frame; the kernel alone {ls / t_kernel:.2f}×.")
+    else:
+        rows.append(("LOST: not found (set STARSMEAR_LOST to its `lost` binary, built outside "
+                     "the project per its README)", None, None, None, None))
+    return [Table(title="Frames end to end vs LOST's generator and the kernel (one core)",
+                  columns=("generator", f"{SIZES[0]} frames (s)", f"{SIZES[1]} frames (s)",
+                           "per frame (ms)", "× ours end to end"),
+                  rows=tuple(rows),
+                  formats=("", ".2f", ".2f", ".1f", lambda v: "—" if v is None else f"{v:.2f}"),
+                  align="lrrrr", notes=tuple(notes))]
