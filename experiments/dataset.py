@@ -135,16 +135,11 @@ def index_row(frame, k: int, path: Path, prof) -> dict:
     return row
 
 
-_CATALOG: list = []
-
-
 def _catalog():
     """The default catalog, loaded once per process (its KD-tree is cached on it)."""
-    if not _CATALOG:
-        from ..catalog.load import load_catalog
+    from .runner import _catalog as catalog
 
-        _CATALOG.append(load_catalog())
-    return _CATALOG[0]
+    return catalog()
 
 
 def render_chunk(job_map: dict, first: int, stop: int, attitudes) -> list[dict]:
@@ -153,6 +148,9 @@ def render_chunk(job_map: dict, first: int, stop: int, attitudes) -> list[dict]:
     from ..sim.render import render
     from ..sim.scene import scene_sequence
 
+    from .runner import _tune_allocator
+
+    _tune_allocator()  # large temporaries stay on the heap (no page faults per frame)
     job = FrameJob(**job_map)
     sensor = job.make_sensor()
     motion = job.motion(sensor)

@@ -28,7 +28,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
+from numba import njit
 from scipy.special import ndtr
 
 from .attitude import AngularMotion, propagate
@@ -234,18 +234,27 @@ def profiles(d_px: np.ndarray, npx: int, sigma_px: float, *, integrated: bool = 
         (1 - 2e-9 for a box of +-6 sigma) to rounding.
     """
     val, slope = profile_table(sigma_px, npx, integrated=integrated, dtype=dtype)
-    d = np.asarray(d_px, dtype=float)
-    m = np.floor(d)
-    q = d - m
-    q *= PHASES
-    p = np.minimum(q.astype(np.intp), PHASES - 1)
-    t = q - p
-    start = (npx - 1) - m.astype(np.intp)  # column of pixel 0
-    out = sliding_window_view(val, npx, axis=1)[p, start]
-    s = sliding_window_view(slope, npx, axis=1)[p, start]
-    s *= t.astype(dtype)[..., None]
-    out += s
+    d = np.ascontiguousarray(d_px, dtype=float)
+    out = np.empty(d.shape + (npx,), dtype=val.dtype)
+    _profiles_kernel(val, slope, d.reshape(-1), out.reshape(-1, npx))
     return out
+
+
+@njit(cache=True, fastmath=False)
+def _profiles_kernel(val, slope, d, out):
+    """Compiled :func:`profiles`: per centre, the phase row p and fraction t of the table,
+    ``out = val[p, start:start + npx] + slope[p, ...] * t`` in the table's precision (the
+    operations, and so the bits, of the numpy expression it replaces:
+    ``s = slope[p, start]; s *= t.astype(dtype); out = val[p, start] + s``)."""
+    npx = out.shape[1]
+    for i in range(d.shape[0]):
+        m = math.floor(d[i])
+        q = (d[i] - m) * PHASES
+        p = min(int(q), PHASES - 1)
+        t = val.dtype.type(q - p)
+        start = (npx - 1) - int(m)  # column of pixel 0
+        for c in range(npx):
+            out[i, c] = val[p, start + c] + slope[p, start + c] * t
 
 
 def _row_weights(rows: np.ndarray, t_s: np.ndarray, dt_s: float, *, exposure_s: float,
@@ -328,19 +337,34 @@ def accumulate(patches: np.ndarray, x0: np.ndarray, y0: np.ndarray, *, width: in
                height: int) -> np.ndarray:
     """Sum boxes into a (height, width) float64 image, clipping at the edges.
 
-    One ``bincount`` over all box pixels; pixels off the detector go to an extra
-    row / column that is cut off (the result is a view of a (height + 1,
-    width + 1) array).
+    The additions of one ``bincount`` over all box pixels (compiled); pixels off the
+    detector go to an extra row / column that is cut off (the result is a view of a
+    (height + 1, width + 1) array).
     """
     n, ny, nx = patches.shape
     if n == 0:
         return np.zeros((height, width))
-    W1 = width + 1
-    rows = y0[:, None] + np.arange(ny)[None, :]
-    cols = x0[:, None] + np.arange(nx)[None, :]
-    rows = np.where((rows >= 0) & (rows < height), rows, height) * W1
-    cols = np.where((cols >= 0) & (cols < width), cols, width)
-    flat = rows[:, :, None] + cols[:, None, :]
-    img = np.bincount(flat.reshape(-1), weights=patches.reshape(-1),
-                      minlength=(height + 1) * W1)
-    return img.reshape(height + 1, W1)[:height, :width]
+    img = np.zeros((height + 1, width + 1))
+    _accumulate(np.ascontiguousarray(patches, dtype=np.float64),
+                np.ascontiguousarray(x0, dtype=np.int64), np.ascontiguousarray(y0, dtype=np.int64),
+                img)
+    return img[:height, :width]
+
+
+@njit(cache=True, fastmath=False)
+def _accumulate(patches, x0, y0, img):
+    """Compiled :func:`accumulate`: the additions of ``np.bincount`` over the boxes in
+    C order (box, row, column), so the same sums bit for bit; off-detector pixels go to
+    the last row / column."""
+    height, width = img.shape[0] - 1, img.shape[1] - 1
+    n, ny, nx = patches.shape
+    for i in range(n):
+        for r in range(ny):
+            row = y0[i] + r
+            if row < 0 or row >= height:
+                row = height
+            for c in range(nx):
+                col = x0[i] + c
+                if col < 0 or col >= width:
+                    col = width
+                img[row, col] += patches[i, r, c]
