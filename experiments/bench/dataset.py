@@ -61,7 +61,7 @@ def _run(frames: int, workers: int, cluster: bool, out: Path, seed: int) -> floa
                                                  else [])
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True, env={**os.environ, **_ONE_THREAD})
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0  # wall time: the worker processes' CPU is not the point
 
 
 def run_section(opts: BenchOptions, sensor=None) -> list[Table]:
@@ -119,5 +119,7 @@ def run_section(opts: BenchOptions, sensor=None) -> list[Table]:
         f"cores ≈ {per_frame * 1e6 / 100 / 3600:.2f} h if the shared file system keeps up "
         f"({2.1 * 100 / per_frame:.0f} MB/s at 100 cores).")))
     tables.insert(0, Table(title="Datasets: render --frames N on 1 vs 2 workers (fresh "
-                                 "processes)", columns=(), rows=()))
+                                 "processes)", columns=(), rows=(), notes=(
+        f"Load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (other "
+        "work on the machine takes from the second worker first).",)))
     return tables

@@ -79,11 +79,24 @@ def ours_command(frames: int, out: Path, seed: int) -> list[str]:
             "--frames", str(frames), "--seed", str(seed), "-o", str(out)]
 
 
-def _wall(cmd: list[str], cwd: Path | None = None) -> float:
+def _wall(cmd: list[str], cwd: Path | None = None) -> tuple[float, float]:
+    """Wall time and CPU time (user + system of the child and its children) of ``cmd``."""
+    import resource
+
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True, cwd=cwd,
                    env={**os.environ, **_ONE_THREAD})
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+
+
+def _slope(runs: dict[int, list[tuple[float, float]]], j: int) -> tuple[float, float, float]:
+    """(median at the small size, at the large size, per-frame slope) of wall (j = 0) or CPU
+    (j = 1) times."""
+    a, b = (statistics.median(r[j] for r in runs[k]) for k in SIZES)
+    return a, b, (b - a) / (SIZES[1] - SIZES[0])
 
 
 def _kernel_s(sensor, seed: int, repeats: int) -> tuple[float, int]:
@@ -97,14 +110,20 @@ def _kernel_s(sensor, seed: int, repeats: int) -> tuple[float, int]:
                            motion=AngularMotion.constant(np.radians([RATE_DEG_S, 0, 0])),
                            catalog=_catalog())[0]
     n = len(render(scene, sensor, rng=seed).truth)
-    return median_time(lambda: render(scene, sensor, rng=seed), repeats), n
+    wall = median_time(lambda: render(scene, sensor, rng=seed), repeats)
+    cpu = []
+    for _ in range(repeats):
+        t0 = time.process_time()
+        render(scene, sensor, rng=seed)
+        cpu.append(time.process_time() - t0)
+    return wall, statistics.median(cpu), n
 
 
 def run_section(opts: BenchOptions, sensor) -> list[Table]:
     repeats = opts.frames_repeats or (1 if opts.quick else 3)
     lost = find_lost()
-    ours: dict[int, list[float]] = {k: [] for k in SIZES}
-    theirs: dict[int, list[float]] = {k: [] for k in SIZES}
+    ours: dict[int, list[tuple[float, float]]] = {k: [] for k in SIZES}
+    theirs: dict[int, list[tuple[float, float]]] = {k: [] for k in SIZES}
     with tempfile.TemporaryDirectory() as d:
         for r in range(repeats):  # interleaved: all see the same machine load
             for k in SIZES:
@@ -116,30 +135,34 @@ def run_section(opts: BenchOptions, sensor) -> list[Table]:
                 if lost is not None:
                     theirs[k].append(_wall(lost_command(lost, k, sensor, opts.seed),
                                            cwd=lost.parent))
-    t_kernel, n_stars = _kernel_s(sensor, opts.seed, opts.n_repeats())
-    med = {k: statistics.median(v) for k, v in ours.items()}
-    slope = (med[SIZES[1]] - med[SIZES[0]]) / (SIZES[1] - SIZES[0])
+    t_kernel, c_kernel, n_stars = _kernel_s(sensor, opts.seed, opts.n_repeats())
+    w10, w50, slope = _slope(ours, 0)
+    c10, c50, cslope = _slope(ours, 1)
     rows = [(f"ours: `starsmear render --frames K` end to end ({n_stars} stars a frame)",
-             med[SIZES[0]], med[SIZES[1]], 1e3 * slope, 1.0),
+             w10, w50, 1e3 * slope, 1e3 * cslope, 1.0),
             ("ours: the kernel alone (`sim.render.render`, in-process median)", None, None,
-             1e3 * t_kernel, t_kernel / slope)]
+             1e3 * t_kernel, 1e3 * c_kernel, t_kernel / slope)]
     notes = [f"Target: end to end ≤ {TARGET_MS:g} ms a frame on one core and ≥ "
              f"{TARGET_VS_LOST:g}× faster than LOST's generator. Slope = (t{SIZES[1]} - "
              f"t{SIZES[0]}) / {SIZES[1] - SIZES[0]} of the medians of {repeats} fresh "
-             "processes each."]
+             "processes each, in wall time and in CPU time (user + system of the process: "
+             "what one core spends, whatever else the machine runs). Load average at the "
+             f"end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores."]
     if lost is not None:
-        lm = {k: statistics.median(v) for k, v in theirs.items()}
-        ls = (lm[SIZES[1]] - lm[SIZES[0]]) / (SIZES[1] - SIZES[0])
-        rows.append((f"LOST `pipeline --generate K` ({lost})", lm[SIZES[0]], lm[SIZES[1]],
-                     1e3 * ls, ls / slope))
-        notes.append(f"ours end to end is {ls / slope:.2f}× faster than LOST's generator "
-                     f"per frame; the kernel alone {ls / t_kernel:.2f}×.")
+        l10, l50, ls = _slope(theirs, 0)
+        _, _, lcs = _slope(theirs, 1)
+        rows.append((f"LOST `pipeline --generate K` ({lost})", l10, l50, 1e3 * ls, 1e3 * lcs,
+                     ls / slope))
+        notes.append(f"Per frame, ours end to end is {ls / slope:.2f}× faster than LOST's "
+                     f"generator in wall time, {lcs / cslope:.2f}× in CPU time; the kernel "
+                     f"alone {ls / t_kernel:.2f}× (wall), {lcs / c_kernel:.2f}× (CPU).")
     else:
         rows.append(("LOST: not found (set STARSMEAR_LOST to its `lost` binary, built outside "
-                     "the project per its README)", None, None, None, None))
+                     "the project per its README)", None, None, None, None, None))
+    opt = lambda f: (lambda v: "—" if v is None else format(v, f))  # noqa: E731
     return [Table(title="Frames end to end vs LOST's generator and the kernel (one core)",
                   columns=("generator", f"{SIZES[0]} frames (s)", f"{SIZES[1]} frames (s)",
-                           "per frame (ms)", "× ours end to end"),
+                           "per frame (ms)", "CPU per frame (ms)", "× ours end to end"),
                   rows=tuple(rows),
-                  formats=("", ".2f", ".2f", ".1f", lambda v: "—" if v is None else f"{v:.2f}"),
-                  align="lrrrr", notes=tuple(notes))]
+                  formats=("", opt(".2f"), opt(".2f"), opt(".1f"), opt(".1f"), opt(".2f")),
+                  align="lrrrrr", notes=tuple(notes))]
