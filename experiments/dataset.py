@@ -147,7 +147,6 @@ def render_chunk(job_map: dict, first: int, stop: int, attitudes) -> list[dict]:
     from ..sim.fitsio import write_fits
     from ..sim.render import render
     from ..sim.scene import scene_sequence
-
     from .runner import _tune_allocator
 
     _tune_allocator()  # large temporaries stay on the heap (no page faults per frame)

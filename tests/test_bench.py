@@ -109,3 +109,25 @@ def test_calibration_scan_returns_its_rows():
     assert all(0 <= r[2] <= 1 for r in scan.q_rows)
     assert [r[0] for r in scan.ppm_rows] == [0.0, 1700.0]
     assert scan.q_used == round(scan.q_best, -3) and math.isfinite(scan.ppm_best)
+
+
+def test_frames_section_finds_lost_by_env_or_says_absent(tmp_path, monkeypatch):
+    import math
+
+    from starsmear.experiments.bench.frames import find_lost, lost_command
+    from starsmear.sim.sensor import Sensor
+
+    monkeypatch.setenv("STARSMEAR_LOST", str(tmp_path / "nope"))
+    assert find_lost() is None
+    exe = tmp_path / "lost"
+    exe.write_text("#!/bin/sh\n")
+    exe.chmod(0o755)
+    monkeypatch.setenv("STARSMEAR_LOST", str(exe))
+    assert find_lost() == exe
+    cmd = lost_command(exe, 10, Sensor(), 0)
+    fov = float(cmd[cmd.index("--fov") + 1])
+    # the same field as ours: the detector's full width through the pinhole
+    s = Sensor()
+    assert math.radians(fov) == pytest.approx(
+        2 * math.atan(s.width_px / 2 / s.focal_length_px), rel=1e-6)
+    assert cmd[cmd.index("--generate") + 1] == "10"
