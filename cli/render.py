@@ -118,7 +118,8 @@ def _job(args, sensor, seed: int, exposure_ms: float, interval_ms: float, motion
     from ..experiments.dataset import FrameJob
 
     return FrameJob(ra_deg=float(args.ra), dec_deg=float(args.dec), roll_deg=float(args.roll),
-                    rate_deg_s=tuple(float(v) for v in np.degrees(parse_rate(args.rate))),
+                    # the degrees as given: np.radians of them is parse_rate's vector, bit for bit
+                    rate_deg_s=tuple(validate.numbers_list("--rate", args.rate, count=3)),
                     exposure_ms=exposure_ms, interval_ms=interval_ms, frames=args.frames,
                     epoch=args.epoch, seed=seed, ideal=bool(args.ideal),
                     sensor=sensor.to_mapping(), output=str(Path(args.output).absolute()),
