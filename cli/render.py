@@ -43,7 +43,8 @@ def add_arguments(p) -> None:
     p.add_argument("--frame-interval-ms", type=float, default=None, metavar="MS",
                    help="time between frame mid-exposures (ms; default: the exposure)")
     p.add_argument("--motion", default=None, metavar="FILE",
-                   help="a maneuver: body-rate profile (CSV t_s,wx_deg_s,wy_deg_s,wz_deg_s) or "
+                   help="a maneuver: body-rate profile (CSV t_s,wx_deg_s,wy_deg_s,wz_deg_s), "
+                        "attitude series (CSV t_s,qw,qx,qy,qz) or "
                         "TOML (segments of constant angular acceleration, a rate series, "
                         "jitter sinusoids or a PSD); t = 0 where frame 0's light starts; "
                         "added to --rate")

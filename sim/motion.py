@@ -19,6 +19,10 @@ Files (``--motion FILE``):
 
 * CSV, a rate time series: header ``t_s,wx_deg_s,wy_deg_s,wz_deg_s``, one row per sample;
   the rate is interpolated linearly between samples (constant acceleration between them).
+* CSV, an attitude time series: header ``t_s,qw,qx,qy,qz`` (unit quaternions ICRS ->
+  sensor, scalar first, as the ``render --frames`` index writes them): the body rate
+  between two samples is the constant rate that turns one attitude into the next.  The
+  series gives the motion; the pointing of frame 0 is still ``--ra/--dec/--roll``.
 * TOML::
 
       rate_deg_s = [0, 0, 0]       # body rate at t = 0 (with segments)
@@ -61,11 +65,13 @@ import numpy as np
 from ..core.errors import StarsmearError
 
 __all__ = ["MotionProfile", "ProfileMotion", "load_motion", "parse_motion", "sequence_motion",
-           "GAP_FACTOR", "CSV_COLUMNS"]
+           "GAP_FACTOR", "CSV_COLUMNS", "QUATERNION_COLUMNS"]
 
 #: A spacing between samples this many times the median spacing is a gap (lost telemetry).
 GAP_FACTOR = 10.0
 CSV_COLUMNS = ("t_s", "wx_deg_s", "wy_deg_s", "wz_deg_s")
+#: an attitude series: quaternions ICRS -> sensor, scalar first (the index's q_w ... q_z)
+QUATERNION_COLUMNS = ("t_s", "qw", "qx", "qy", "qz")
 _TOML_KEYS = {"rate_deg_s", "segment", "series", "jitter", "jitter_psd"}
 _ARCSEC = math.pi / (180.0 * 3600.0)
 
@@ -165,20 +171,39 @@ def _from_series(where: str, t: np.ndarray, w_deg: np.ndarray) -> tuple:
     return t[:-1], t[1:], w[:-1], np.diff(w, axis=0) / dt[:, None]
 
 
+def _from_attitudes(where: str, t: np.ndarray, q: np.ndarray) -> tuple:
+    """Pieces of constant rate between attitude samples (quaternions ICRS -> sensor, scalar
+    first): over [t_i, t_i+1] the body rate that turns C_i into C_i+1, C_i+1 = R(-w dt) C_i."""
+    from scipy.spatial.transform import Rotation
+
+    norm = np.linalg.norm(q, axis=1)
+    bad = np.flatnonzero(np.abs(norm - 1.0) > 1e-6)
+    if bad.size:
+        raise StarsmearError(f"{where}: the quaternion of sample {int(bad[0]) + 1} is not a unit "
+                             f"quaternion (norm {norm[bad[0]]:.9g})")
+    C = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()
+    t0, t1, _, _ = _from_series(where, t, np.zeros((len(t), 3)))
+    dC = np.einsum("nij,nkj->nik", C[1:], C[:-1])  # C_i+1 C_i^T
+    w = -Rotation.from_matrix(dC).as_rotvec() / (t1 - t0)[:, None]
+    return t0, t1, w, np.zeros_like(w)
+
+
 def _parse_csv(text: str, where: str) -> tuple:
     rows = [r for r in csv.reader(io.StringIO(text)) if r and not r[0].lstrip().startswith("#")]
     if not rows:
         raise StarsmearError(f"{where}: empty file")
     header = [h.strip() for h in rows[0]]
-    unknown = [h for h in header if h not in CSV_COLUMNS]
+    columns = QUATERNION_COLUMNS if any(h.startswith("q") for h in header) else CSV_COLUMNS
+    unknown = [h for h in header if h not in columns]
     if unknown:
         raise StarsmearError(f"{where}: unknown column(s) {unknown}; the columns are "
-                             + ",".join(CSV_COLUMNS))
-    missing = [c for c in CSV_COLUMNS if c not in header]
+                             + ",".join(CSV_COLUMNS) + " (rates) or "
+                             + ",".join(QUATERNION_COLUMNS) + " (attitudes)")
+    missing = [c for c in columns if c not in header]
     if missing:
         raise StarsmearError(f"{where}: missing column(s) {missing}")
-    cols = [header.index(c) for c in CSV_COLUMNS]
-    vals = np.empty((len(rows) - 1, 4))
+    cols = [header.index(c) for c in columns]
+    vals = np.empty((len(rows) - 1, len(columns)))
     for n, row in enumerate(rows[1:], start=2):
         if len(row) != len(header):
             raise StarsmearError(f"{where}: line {n} has {len(row)} fields, not {len(header)}")
@@ -187,6 +212,8 @@ def _parse_csv(text: str, where: str) -> tuple:
         except ValueError:
             raise StarsmearError(f"{where}: line {n} has a field that is not a number") from None
     _finite(where, vals)
+    if columns is QUATERNION_COLUMNS:
+        return _from_attitudes(where, vals[:, 0], vals[:, 1:])
     return _from_series(where, vals[:, 0], vals[:, 1:])
 
 

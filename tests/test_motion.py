@@ -189,3 +189,27 @@ def test_sweep_grid_takes_the_file_and_checks_its_length(tmp_path):
     with pytest.raises(Exception, match="covers 0 to 2"):
         Grid(rates_deg_s=[0], exposures_ms=[50], methods=["simple"], frames=50,
              motion=str(tmp_path / "slew.toml"))
+
+
+def test_attitude_series_gives_the_rates_that_join_its_samples():
+    """An accelerating slew given as attitudes (quaternions at 1 ms): the rate between two
+    samples turns one into the next, so the integrated attitude meets every sample."""
+    from starsmear.sim.attitude import attitude_from_radec_roll, propagate
+
+    C0 = attitude_from_radec_roll(0.3, -0.4, 1.1)
+    t = np.arange(0, 0.301, 0.001)
+    C = np.einsum("nij,jk->nik", _rx(_theta(t)), C0)
+    xyzw = Rotation.from_matrix(C).as_quat()
+    rows = "".join(",".join(repr(float(v)) for v in (ti, q[3], q[0], q[1], q[2])) + "\n"
+                   for ti, q in zip(t, xyzw))
+    prof = parse_motion(("t_s,qw,qx,qy,qz\n" + rows).encode(), "att.csv")
+    # a rotation about a fixed axis: the rate over [t_i, t_i+1] is alpha times its midpoint
+    mid = 0.5 * (t[1:] + t[:-1])
+    assert prof.w0[:, 0] == pytest.approx(np.radians(ALPHA_DEG) * mid, rel=1e-9, abs=1e-12)
+    assert np.abs(prof.w0[:, 1:]).max() < 1e-12
+    m = ProfileMotion(prof, 0.0)
+    got = propagate(C0, m, t[[50, 173, 300]], max_step_s=1e-4)
+    assert np.abs(got - C[[50, 173, 300]]).max() < 1e-9
+    bad = "t_s,qw,qx,qy,qz\n0,1,0,0,0\n0.1,0.9,0,0,0\n"
+    with pytest.raises(Exception, match="not a unit quaternion"):
+        parse_motion(bad.encode(), "bad.csv")
