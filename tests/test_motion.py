@@ -213,3 +213,20 @@ def test_attitude_series_gives_the_rates_that_join_its_samples():
     bad = "t_s,qw,qx,qy,qz\n0,1,0,0,0\n0.1,0.9,0,0,0\n"
     with pytest.raises(Exception, match="not a unit quaternion"):
         parse_motion(bad.encode(), "bad.csv")
+
+
+def test_profile_frame_header_is_what_astropy_writes(tmp_path):
+    from starsmear.sim.fitsio import read_frame, write_fits, write_fits_astropy
+
+    sensor = Sensor()
+    prof = parse_motion(SLEW.encode(), "slew.toml")
+    m = sequence_motion(prof, sensor, T).shifted(0.2)
+    sc = Scene.from_pixels([300.0, 700.0], [400.0, 600.0], sensor=sensor, exposure_s=T,
+                           flux_e_per_s=[1e5, 2e5], motion=m)
+    fr = render(sc, sensor, rng=1)
+    write_fits(fr, tmp_path / "a.fits")
+    write_fits_astropy(fr, tmp_path / "b.fits")
+    assert (tmp_path / "a.fits").read_bytes() == (tmp_path / "b.fits").read_bytes()
+    back = read_frame(tmp_path / "a.fits")  # the rate and acceleration at mid-exposure
+    assert back.motion.rate_rad_s == pytest.approx(m.rate_rad_s, abs=1e-12)
+    assert back.motion.accel_rad_s2 == pytest.approx([np.radians(ALPHA_DEG), 0, 0])
