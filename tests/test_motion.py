@@ -2,6 +2,7 @@
 analytic integral of a constant angular acceleration; header and index record the file;
 bad files are refused in one line."""
 
+import dataclasses
 import hashlib
 import subprocess
 import sys
@@ -43,7 +44,8 @@ def _rx(angle):
 
 
 def test_accelerating_slew_streaks_follow_the_analytic_integral():
-    sensor = Sensor()  # no distortion, no rolling shutter: the pinhole model below is exact
+    # no distortion, no rolling shutter: the pinhole model below is exact
+    sensor = dataclasses.replace(Sensor(), row_readout_us=0.0)
     assert sensor.k1 == 0 and sensor.row_readout_us == 0
     prof = parse_motion(SLEW.encode(), "slew.toml")
     motion = sequence_motion(prof, sensor, T)
@@ -127,13 +129,17 @@ def test_header_and_index_record_the_file(tmp_path):
                  "--frame-interval-ms", "100", "--exposure-ms", "50", "--seed", "2",
                  "-o", str(out)]) == 0
     digest = hashlib.sha256(SLEW.encode()).hexdigest()[:16]
+    # profile time 0 is where frame 0's light starts: half the rolling-shutter read-out
+    # before the centre row's exposure starts
+    s = Sensor()
+    readout_half = (s.height_px - 1) * s.row_readout_us * 1e-6 / 2
     lines = (tmp_path / "seq_frames.csv").read_text().splitlines()
     head = lines[0].split(",")
     for k in range(3):
         with fits.open(tmp_path / f"seq_{k:04d}.fits") as h:
             hdr = h[0].header
             assert hdr["MOTFILE"] == "slew.toml" and hdr["MOTSHA"] == digest
-            tau = T / 2 + k * INTERVAL
+            tau = readout_half + T / 2 + k * INTERVAL
             assert hdr["MOTTIME"] == pytest.approx(tau)
             assert hdr["RATE_X"] == pytest.approx(ALPHA_DEG * tau, abs=1e-9)
             row = dict(zip(head, lines[1 + k].split(",")))
@@ -183,9 +189,11 @@ def test_sweep_grid_takes_the_file_and_checks_its_length(tmp_path):
     assert g.motion_text == SLEW
     plain = Grid(rates_deg_s=[0], exposures_ms=[50], methods=["simple"], frames=5)
     assert g.fingerprint() != plain.fingerprint()
-    m = g.frame_motion(g.conditions()[0], g.make_sensor())
+    s = g.make_sensor()
+    m = g.frame_motion(g.conditions()[0], s)
     assert isinstance(m, ProfileMotion)
-    assert m.shifted(0.3).rate_rad_s == pytest.approx([np.radians(ALPHA_DEG) * 0.325, 0, 0])
+    tau = 0.3 + 0.025 + (s.height_px - 1) * s.row_readout_us * 1e-6 / 2
+    assert m.shifted(0.3).rate_rad_s == pytest.approx([np.radians(ALPHA_DEG) * tau, 0, 0])
     with pytest.raises(Exception, match="covers 0 to 2"):
         Grid(rates_deg_s=[0], exposures_ms=[50], methods=["simple"], frames=50,
              motion=str(tmp_path / "slew.toml"))
