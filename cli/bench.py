@@ -34,13 +34,18 @@ def add_arguments(p) -> None:
                    help="frames per task (default 10)")
     g.add_argument("--sweep-methods", default="simple,traditional,streak,mlfit",
                    metavar="M1,M2,...", help="methods of the timed sweeps")
+    g = p.add_argument_group("sections frames and dataset (render --frames, fresh processes)")
+    g.add_argument("--dataset-frames", default="200,1000,2000", metavar="N[,N2,...]",
+                   help="sequence lengths of the 1 vs 2 worker runs (default 200,1000,2000)")
+    g.add_argument("--frames-repeats", type=int, default=None, metavar="R",
+                   help="repeats of every fresh-process run (default: frames 3, dataset 1)")
     g = p.add_argument_group("section calibrate (the reproduction's calibration scan)")
     g.add_argument("--calibrate-frames", type=int, default=40, metavar="N",
                    help="frames of the calibrated cell (default 40)")
     g.add_argument("--calibrate-q", default="36000,40000,44000,48000,100000", metavar="Q1,...",
                    help="ADC full-scale charges to scan (e-)")
-    g.add_argument("--calibrate-ppm", default="0,1700,1850", metavar="P1,...",
-                   help="plate-scale residuals to scan (ppm)")
+    g.add_argument("--calibrate-windows", default="10,13,16", metavar="N1,...",
+                   help="window budgets to scan")
     g.add_argument("--calibrate-workers", type=int, default=1, metavar="W",
                    help="workers of the calibration sweeps (default 1: in-process)")
     g = p.add_argument_group("section lis (lost in space vs rate, peers side by side)")
@@ -82,6 +87,10 @@ def run(args) -> int:
     if args.reproduce_frames is not None:
         validate.whole("--reproduce-frames", args.reproduce_frames, minimum=1,
                        maximum=validate.MAX_FRAMES)
+    for n in _list(args.dataset_frames, int):
+        validate.whole("--dataset-frames", n, minimum=2, maximum=validate.MAX_FRAMES)
+    if args.frames_repeats is not None:
+        validate.whole("--frames-repeats", args.frames_repeats, minimum=1)
     for name in ("lis_pointings", "lis_peer_frames"):
         if getattr(args, name) is not None:
             validate.whole("--" + name.replace("_", "-"), getattr(args, name), minimum=1,
@@ -93,7 +102,8 @@ def run(args) -> int:
         sweep_repeats=args.sweep_repeats, sweep_chunk_frames=args.sweep_chunk_frames,
         sweep_methods=tuple(m for m in args.sweep_methods.split(",") if m),
         calibrate_frames=args.calibrate_frames, calibrate_q_e=_list(args.calibrate_q),
-        calibrate_ppm=_list(args.calibrate_ppm), calibrate_workers=args.calibrate_workers,
+        calibrate_windows=_list(args.calibrate_windows, int), calibrate_workers=args.calibrate_workers,
+        dataset_frames=_list(args.dataset_frames, int), frames_repeats=args.frames_repeats,
         lis_pointings=args.lis_pointings, lis_rates=_list(args.lis_rates),
         lis_peer_frames=args.lis_peer_frames, tetra3rs_python=args.tetra3rs_python,
         cedar_python=args.cedar_python)

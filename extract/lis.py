@@ -9,7 +9,8 @@
 3. identification against the pattern database of the sensor's FOV
    (:mod:`extract.patterns`, :mod:`extract.identify`), verified with a false-match
    probability;
-4. the weighted attitude of the identified stars and its covariance.
+4. the weighted attitude of the identified stars and its covariance (with a rolling
+   shutter, each star moved to the principal point's row instant first).
 
 The centroid sigma of a detection (px), its weight in the attitude, is
 sqrt(s^2 + L^2 / 12) / SNR (s the pixel-integrated spot sigma, L the streak
@@ -26,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..sim.camera import unproject
 from ..sim.sensor import Sensor
 from .context import FrameContext
 from .detections import empty_detections
@@ -143,6 +145,45 @@ def dither_if_quantised(image: np.ndarray) -> np.ndarray:
     return img if img.dtype == np.uint16 else img.astype(np.float32)
 
 
+def _rolling_shutter(ident, det, sig, cov, along, sensor: Sensor, sf: StreakField,
+                     db: PatternDatabase, catalog_u):
+    """The final attitude fit with each star moved to the centre row's instant.
+
+    With a rolling shutter row y is exposed (y - cy) t_row later than the principal
+    point's row (the renderer's convention), so a star there is displaced by
+    J(p) omega (y - cy) t_row (:func:`extract.streakfield.streak_jacobian`, unit time).
+    The image gives omega only up to sign; both signs are fitted and the one with the
+    smaller residual kept.
+    """
+    import dataclasses
+
+    from .identify import weighted_attitude
+    from .streakfield import streak_jacobian
+
+    k = ident.det_index
+    x, y = det["x"][k], det["y"][k]
+    J = streak_jacobian(sensor, x, y, 1.0)
+    dt = (y - sensor.cy_px) * sensor.row_readout_us * 1e-6
+    shift = np.einsum("nij,j->ni", J, sf.omega_rad_s) * dt[:, None]
+    if catalog_u is not None:
+        ref = catalog_u(ident.ids)
+    else:
+        pos = {int(h): i for i, h in enumerate(db.verify_ids)}
+        ref = db.verify_u[[pos[int(h)] for h in ident.ids]]
+    pix = 1.0 / sensor.focal_length_px
+    best = None
+    for sgn in (1.0, -1.0):
+        xy = np.stack([x, y], axis=1) - sgn * shift
+        b = unproject(sensor, xy[:, 0], xy[:, 1])
+        C, P, rms = weighted_attitude(b, ref, sig[k] * pix, xy=xy, cov_px=cov[k], sensor=sensor,
+                                      along=None if along is None else along[k])
+        if best is None or rms < best[2]:
+            best = (C, P, rms)
+    C, P, rms = best
+    return dataclasses.replace(ident, attitude=C, cov_rad2=P,
+                               residual_arcsec=math.degrees(rms) * 3600.0)
+
+
 def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
                 db: PatternDatabase | None = None, config: IdentifyConfig | None = None,
                 detector: FullFrameConfig | None = None, catalog_u=None,
@@ -196,6 +237,8 @@ def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
             along = b / np.maximum(Lb, 1e-9)[:, None]
     ident = identify(det["x"], det["y"], det["flux"], sig, sensor, db, config=config,
                      catalog_u=catalog_u, cov_px=cov, along=along)
+    if ident.solved and sensor.row_readout_us > 0 and sf.n_used:
+        ident = _rolling_shutter(ident, det, sig, cov, along, sensor, sf, db, catalog_u)
     t2 = time.perf_counter()
     return LisSolution(field=sf, detections=det, sigma_px=sig, ident=ident, t_solve_s=t2 - t0,
                        t_detect_s=t1 - t0)

@@ -54,8 +54,9 @@ def test_render_section_times_the_pipeline_stages():
 def test_extraction_section_runs_through_the_pipeline():
     from starsmear.experiments.bench.extraction import bench_extraction
 
-    rows, data = bench_extraction(Sensor(), repeats=1, seed=0, n_windows=12,
-                                  methods=("simple", "mlfit"))
+    # a global shutter: a truth-centred window is centred on the star's mid-exposure pixel
+    rows, data = bench_extraction(Sensor.load("global-shutter"), repeats=1, seed=0,
+                                  n_windows=12, methods=("simple", "mlfit"))
     # the frame's life as the stages filled it: truth-centred windows cut from the full frame
     assert data.frame is not None and len(data.guide) == 12
     w = data.windows
@@ -73,7 +74,7 @@ def test_crlb_windows_are_centred_on_the_given_pixels():
     from starsmear.sim.attitude import AngularMotion
     from starsmear.sim.scene import Scene
 
-    sensor = Sensor()
+    sensor = Sensor.load("global-shutter")  # the truth at mid-exposure for every row
     xy = np.array([[100.3, 200.7], [500.0, 500.49], [900.6, 120.2]])
     sc = Scene.from_pixels(xy[:, 0], xy[:, 1], sensor=sensor, exposure_s=EXPOSURE_S,
                            vmag=np.full(3, 4.0), motion=AngularMotion.constant(omega(3.0)))
@@ -104,8 +105,30 @@ def test_cli_bench_prints_and_writes(tmp_path, run_cli):
 def test_calibration_scan_returns_its_rows():
     from starsmear.experiments.calibrate import calibration_scan
 
-    scan = calibration_scan(frames=2, q_values=(40000.0, 48000.0), ppm_values=(0.0, 1700.0))
+    scan = calibration_scan(frames=2, q_values=(40000.0, 48000.0), window_values=(8, 13))
     assert [r[0] for r in scan.q_rows] == [40000.0, 48000.0]
     assert all(0 <= r[2] <= 1 for r in scan.q_rows)
-    assert [r[0] for r in scan.ppm_rows] == [0.0, 1700.0]
-    assert scan.q_used == round(scan.q_best, -3) and math.isfinite(scan.ppm_best)
+    assert [r[0] for r in scan.window_rows] == [8.0, 13.0]
+    assert scan.q_used == round(scan.q_best, -3) and math.isfinite(scan.windows_best)
+
+
+def test_frames_section_finds_lost_by_env_or_says_absent(tmp_path, monkeypatch):
+    import math
+
+    from starsmear.experiments.bench.frames import find_lost, lost_command
+    from starsmear.sim.sensor import Sensor
+
+    monkeypatch.setenv("STARSMEAR_LOST", str(tmp_path / "nope"))
+    assert find_lost() is None
+    exe = tmp_path / "lost"
+    exe.write_text("#!/bin/sh\n")
+    exe.chmod(0o755)
+    monkeypatch.setenv("STARSMEAR_LOST", str(exe))
+    assert find_lost() == exe
+    cmd = lost_command(exe, 10, Sensor(), 0)
+    fov = float(cmd[cmd.index("--fov") + 1])
+    # the same field as ours: the detector's full width through the pinhole
+    s = Sensor()
+    assert math.radians(fov) == pytest.approx(
+        2 * math.atan(s.width_px / 2 / s.focal_length_px), rel=1e-6)
+    assert cmd[cmd.index("--generate") + 1] == "10"

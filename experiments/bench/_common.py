@@ -28,8 +28,11 @@ class BenchOptions:
     sweep_repeats : repeats of every sweep configuration (None: 3, quick 1)
     sweep_chunk_frames : frames per task of the timed sweeps
     sweep_methods : methods of the timed sweeps
-    calibrate_frames, calibrate_q_e, calibrate_ppm, calibrate_workers : the calibration scan
+    calibrate_frames, calibrate_q_e, calibrate_windows, calibrate_workers : the calibration scan
         (:func:`experiments.calibrate.calibration_scan`)
+    dataset_frames : sequence lengths of the timed ``render --frames N --workers W``
+    frames_repeats : repeats of the fresh-process runs of ``frames`` / ``dataset``
+        (None: 3 / 1, quick 1)
     lis_pointings, lis_rates : section ``lis``: random pointings per rate (None: 1000,
         quick 20) and the rates (deg/s)
     lis_peer_frames : of those, the first frames given to each peer (None: 100, quick 5)
@@ -48,8 +51,10 @@ class BenchOptions:
     sweep_methods: tuple[str, ...] = ("simple", "traditional", "streak", "mlfit")
     calibrate_frames: int = 40
     calibrate_q_e: tuple[float, ...] = (36000.0, 40000.0, 44000.0, 48000.0, 100000.0)
-    calibrate_ppm: tuple[float, ...] = (0.0, 1700.0, 1850.0)
+    calibrate_windows: tuple[int, ...] = (10, 13, 16)
     calibrate_workers: int = 1
+    dataset_frames: tuple[int, ...] = (200, 1000, 2000)
+    frames_repeats: int | None = None
     lis_pointings: int | None = None
     lis_rates: tuple[float, ...] = (0.0, 1.0, 3.0, 5.0, 10.0)
     lis_peer_frames: int | None = None
