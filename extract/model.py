@@ -30,8 +30,13 @@ def _profiles(c: np.ndarray, off: np.ndarray, npx: int, s: float):
     return pixel_gaussian_rows(c[:, None] + off, npx, s)
 
 
-def smeared_model(cx, cy, blur_px, *, shape, sigma_px: float, substep_px: float = 0.5):
+def smeared_model(cx, cy, blur_px, *, shape, sigma_px: float, substep_px: float = 0.5,
+                  blur_derivatives: bool = False):
     """Unit-flux pixel-integrated smeared spot (n, Ny, Nx) and its d/dcx, d/dcy.
+
+    With ``blur_derivatives`` also d/dbx, d/dby (the streak vector's
+    components): sub-step j sits at c + b t_j, so d/db = t_j d/dc summed over
+    the sub-steps.
 
     Parameters
     ----------
@@ -55,4 +60,8 @@ def smeared_model(cx, cy, blur_px, *, shape, sigma_px: float, substep_px: float 
     P = gyT @ gx / K
     Px = gyT @ dgx / K
     Py = np.swapaxes(dgy, 1, 2) @ gx / K
-    return P, Px, Py
+    if not blur_derivatives:
+        return P, Px, Py
+    Pbx = gyT @ (dgx * t[None, :, None]) / K
+    Pby = np.swapaxes(dgy * t[None, :, None], 1, 2) @ gx / K
+    return P, Px, Py, Pbx, Pby

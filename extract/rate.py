@@ -1,0 +1,299 @@
+"""The body rate from the image: from one frame's streaks, and from consecutive attitudes.
+
+**One frame.**  A star at mid-exposure direction s (sensor frame) moves as
+ds/dt = -omega x s (CONTRACT conventions), so its streak vector b (end -
+start, px) is a function of its pixel position and of omega alone:
+:func:`streak_model_px` projects s rotated by -/+ omega T / 2 with the one
+camera model (:func:`extract.tracking.streak_vectors_px`; exact for the
+pinhole + distortion camera).  Across the boresight b ~ f T (-omega_y,
+omega_x); about the boresight b is tangential and grows with the distance
+from the centre, so the variation of the streaks over the field gives
+omega_z.  A rolling shutter (row time tau) stretches a streak whose image
+moves down the rows at v_y px/s by 1 / (1 - v_y tau) (row y integrates over
+[t_y - T/2, t_y + T/2], t_y = (y - c_y) tau, :mod:`sim.smear`), which is
+included.  :func:`rate_from_streaks` fits omega to the measured streaks
+(:func:`extract.streakfit.fit_streaks`) by weighted Gauss-Newton, each
+streak weighted by the inverse of its fitted covariance, with the covariance
+(J^T W J)^-1 of the estimate.  :func:`rate_crlb` is the Cramer-Rao bound:
+the same J with W the Fisher information of each streak vector
+(:func:`extract.streakfit.streak_fisher_information`, the other four
+parameters marginalised).
+
+A streak has no arrow: b and -b give the same image, so one global-shutter
+frame gives omega up to its sign (``sign_resolved`` False).  The start of
+the fit needs no prior: b b^T = A M A^T with M = omega omega^T is linear in
+the six entries of M, whose leading eigenvector is omega up to sign.  The
+sign comes from the rolling shutter's stretch (weak), from identified stars
+under a rolling shutter (:func:`attitude_and_rate`), or from two attitudes.
+
+**Consecutive frames.**  For a constant rate C(t) = R(-omega t) C(0), so the
+rotation vector of C_k C_0^T is -omega (t_k - t_0): :func:`rate_from_attitudes`
+fits that line through the solved attitudes, weighted by their covariances.
+:func:`fuse_rates` takes the sign of an unsigned estimate from a signed one
+and combines them by their information.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..core.errors import StarsmearError
+from ..sim.camera import unproject
+from ..sim.sensor import Sensor
+from .tracking import streak_vectors_px
+
+__all__ = ["RateEstimate", "streak_model_px", "rate_jacobian", "rate_from_streaks",
+           "rate_crlb", "marginal_blur_information", "rate_from_attitudes", "fuse_rates"]
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class RateEstimate:
+    """A body-rate estimate (sensor axes, rad/s) with its covariance.
+
+    omega_rad_s : (3,)
+    cov : (3, 3) covariance (rad/s)^2
+    n_stars : stars (or attitudes) used
+    chi2_dof : reduced chi^2 of the fit (nan when not defined)
+    sign_resolved : False when omega is known only up to its sign
+    source : "streaks", "attitudes" or "fused"
+    """
+
+    omega_rad_s: np.ndarray
+    cov: np.ndarray
+    n_stars: int
+    chi2_dof: float = math.nan
+    sign_resolved: bool = True
+    source: str = "streaks"
+
+    @property
+    def sigma_rad_s(self) -> np.ndarray:
+        return np.sqrt(np.clip(np.diagonal(self.cov), 0.0, None))
+
+    def flipped(self) -> RateEstimate:
+        return RateEstimate(omega_rad_s=-self.omega_rad_s, cov=self.cov, n_stars=self.n_stars,
+                            chi2_dof=self.chi2_dof, sign_resolved=self.sign_resolved,
+                            source=self.source)
+
+
+def _row_time_s(sensor: Sensor) -> float:
+    return float(sensor.row_readout_us) * 1e-6
+
+
+def streak_model_px(sensor: Sensor, xy: np.ndarray, omega_rad_s, exposure_s: float) -> np.ndarray:
+    """Streak vectors (n, 2) px of stars whose mid-exposure spots are at ``xy`` (n, 2).
+
+    A constant rate ``omega_rad_s`` during ``exposure_s``; the rolling
+    shutter's stretch 1 / (1 - b_y tau / T) of the sensor's row time tau.
+    """
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    s = unproject(sensor, xy[:, 0], xy[:, 1])
+    b = streak_vectors_px(sensor, np.eye(3), s, omega_rad_s, exposure_s)
+    tau = _row_time_s(sensor)
+    if tau > 0:
+        b = b / (1.0 - b[:, 1:2] * tau / exposure_s)
+    return b
+
+
+def rate_jacobian(sensor: Sensor, xy: np.ndarray, omega_rad_s, exposure_s: float,
+                  step_rad_s: float = 1e-4) -> np.ndarray:
+    """d b_i / d omega (n, 2, 3) by central differences (b is nearly linear in omega)."""
+    w = np.asarray(omega_rad_s, dtype=float).reshape(3)
+    J = np.empty((len(np.reshape(xy, (-1, 2))), 2, 3))
+    for k in range(3):
+        d = np.zeros(3)
+        d[k] = step_rad_s
+        J[:, :, k] = (streak_model_px(sensor, xy, w + d, exposure_s)
+                      - streak_model_px(sensor, xy, w - d, exposure_s)) / (2 * step_rad_s)
+    return J
+
+
+def _initial_axis(b: np.ndarray, A: np.ndarray, wts: np.ndarray) -> np.ndarray:
+    """omega up to sign from b b^T = A M A^T, M = omega omega^T (linear in M's 6 entries)."""
+    # M's free entries: m00, m11, m22, m01, m02, m12
+    pairs = [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]
+    rows, rhs, rw = [], [], []
+    for (p, q) in [(0, 0), (0, 1), (1, 1)]:
+        coef = []
+        for (i, j) in pairs:
+            c = A[:, p, i] * A[:, q, j]
+            if i != j:
+                c = c + A[:, p, j] * A[:, q, i]
+            coef.append(c)
+        rows.append(np.stack(coef, axis=1))
+        rhs.append(b[:, p] * b[:, q])
+        rw.append(wts)
+    X = np.concatenate(rows)
+    y = np.concatenate(rhs)
+    sw = np.sqrt(np.concatenate(rw))
+    m = np.linalg.lstsq(X * sw[:, None], y * sw, rcond=None)[0]
+    M = np.zeros((3, 3))
+    for k, (i, j) in enumerate(pairs):
+        M[i, j] = M[j, i] = m[k]
+    lam, vec = np.linalg.eigh(M)
+    return vec[:, -1] * math.sqrt(max(lam[-1], 0.0))
+
+
+def _whitened(cov: np.ndarray) -> np.ndarray:
+    """W = cov^-1 (n, 2, 2), finite even for a degenerate covariance."""
+    c = np.asarray(cov, dtype=float) + 1e-12 * np.eye(2)[None]
+    return np.linalg.inv(c)
+
+
+def rate_from_streaks(sensor: Sensor, xy: np.ndarray, blur_px: np.ndarray, blur_cov: np.ndarray,
+                      exposure_s: float, *, omega_hint=None, sign_reference=None,
+                      iterations: int = 6, clip_chi2: float = 25.0) -> RateEstimate:
+    """Body rate from the streak vectors of one frame (module docstring).
+
+    Parameters
+    ----------
+    sensor : Sensor
+    xy : (n, 2) mid-exposure centres (frame px)
+    blur_px : (n, 2) measured streak vectors (sign arbitrary)
+    blur_cov : (n, 2, 2) their covariances (px^2)
+    exposure_s : float
+    omega_hint : (3,) optional starting rate (e.g. the previous frame's); without
+        it the start is the closed-form axis of M = omega omega^T
+    sign_reference : (3,) optional signed rate (a gyro, the attitudes of two
+        frames): the estimate takes the sign nearest it and is fitted with that
+        sign (a rolling shutter's stretch differs between omega and -omega)
+    clip_chi2 : streaks whose chi^2 (2 dof) exceeds it are dropped, once
+
+    Returns
+    -------
+    RateEstimate (``sign_resolved`` False unless a rolling shutter's stretch
+    separates omega from -omega by chi^2 > 9)
+    """
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    b = np.asarray(blur_px, dtype=float).reshape(-1, 2)
+    W = _whitened(np.asarray(blur_cov, dtype=float).reshape(-1, 2, 2))
+    n = len(xy)
+    if n < 2:
+        raise StarsmearError("the rate from streaks needs at least two stars")
+    if not (np.all(np.isfinite(xy)) and np.all(np.isfinite(b))):
+        raise StarsmearError("streak centres and vectors must be finite")
+    A0 = rate_jacobian(sensor, xy, np.zeros(3), exposure_s)
+    if omega_hint is None:
+        w = _initial_axis(b, A0, 1.0 / (1.0 + np.trace(np.linalg.inv(W), axis1=1, axis2=2)))
+    else:
+        w = np.asarray(omega_hint, dtype=float).reshape(3).copy()
+    if sign_reference is not None and np.dot(w, np.asarray(sign_reference, float).reshape(3)) < 0:
+        w = -w
+    use = np.ones(n, bool)
+
+    def solve(w, use):
+        for _ in range(iterations):
+            m = streak_model_px(sensor, xy, w, exposure_s)
+            sgn = np.where(np.einsum("ni,ni->n", b, m) >= 0, 1.0, -1.0)
+            r = sgn[:, None] * b - m
+            J = rate_jacobian(sensor, xy, w, exposure_s)
+            JW = np.einsum("nik,nij->nkj", J[use], W[use])
+            H = np.einsum("nkj,njl->kl", JW, J[use])
+            g = np.einsum("nkj,nj->k", JW, r[use])
+            dw = np.linalg.lstsq(H, g, rcond=None)[0]
+            w = w + dw
+            if np.max(np.abs(dw)) < 1e-9:
+                break
+        m = streak_model_px(sensor, xy, w, exposure_s)
+        sgn = np.where(np.einsum("ni,ni->n", b, m) >= 0, 1.0, -1.0)
+        r = sgn[:, None] * b - m
+        chi = np.einsum("ni,nij,nj->n", r, W, r)
+        return w, H, chi
+
+    w, H, chi = solve(w, use)
+    bad = chi > clip_chi2
+    if bad.any() and (~bad).sum() >= 2:
+        use = ~bad
+        w, H, chi = solve(w, use)
+    cov = np.linalg.pinv(H)
+    dof = max(2 * int(use.sum()) - 3, 1)
+    chi2 = float(chi[use].sum())
+    resolved = sign_reference is not None
+    if not resolved and _row_time_s(sensor) > 0:
+        _, _, chi_neg = solve(-w, use)
+        resolved = abs(float(chi_neg[use].sum()) - chi2) > 9.0
+        if float(chi_neg[use].sum()) < chi2 - 9.0:
+            w = -w
+    return RateEstimate(omega_rad_s=w, cov=cov, n_stars=int(use.sum()), chi2_dof=chi2 / dof,
+                        sign_resolved=resolved, source="streaks")
+
+
+def marginal_blur_information(fisher6: np.ndarray) -> np.ndarray:
+    """Information (n, 2, 2) on the streak vector with the other four parameters unknown.
+
+    ``fisher6`` (n, 6, 6) over (cx, cy, bx, by, F, B): the inverse of the
+    (bx, by) block of its inverse (the Schur complement).
+    """
+    cov = np.linalg.pinv(np.asarray(fisher6, dtype=float))
+    return np.linalg.pinv(cov[:, 2:4, 2:4])
+
+
+def rate_crlb(sensor: Sensor, xy: np.ndarray, omega_rad_s, exposure_s: float,
+              blur_information: np.ndarray) -> np.ndarray:
+    """Cramer-Rao bound (3, 3) on omega from the streaks of one frame.
+
+    ``blur_information`` (n, 2, 2): each streak's Fisher information in px^-2
+    (:func:`marginal_blur_information` of
+    :func:`extract.streakfit.streak_fisher_information`).
+    """
+    J = rate_jacobian(sensor, xy, omega_rad_s, exposure_s)
+    H = np.einsum("nik,nij,njl->kl", J, np.asarray(blur_information, dtype=float), J)
+    return np.linalg.pinv(H)
+
+
+def rate_from_attitudes(times_s, attitudes, covs=None) -> RateEstimate:
+    """Constant body rate from K >= 2 attitudes (ICRS -> sensor) at ``times_s``.
+
+    ``covs`` (K, 3, 3): each attitude's error covariance (rad^2, sensor axes);
+    default equal weights of 1 arcsec^2.  Fits phi_k = a - omega (t_k - t_0),
+    phi_k the rotation vector of C_k C_0^T.
+    """
+    t = np.asarray(times_s, dtype=float).reshape(-1)
+    C = np.asarray(attitudes, dtype=float).reshape(-1, 3, 3)
+    if len(t) != len(C) or len(t) < 2:
+        raise StarsmearError("the rate from attitudes needs two or more attitudes with times")
+    if np.any(np.diff(t) <= 0):
+        raise StarsmearError("attitude times must increase")
+    if covs is None:
+        covs = np.broadcast_to(np.eye(3) * (math.radians(1 / 3600)) ** 2, (len(t), 3, 3))
+    covs = np.asarray(covs, dtype=float).reshape(-1, 3, 3)
+    phi = Rotation.from_matrix(C @ C[0].T).as_rotvec()
+    dt = t - t[0]
+    # per axis-independent weighted line fit, with full 3 x 3 weights: unknowns (a, omega)
+    Wk = np.linalg.inv(covs + 1e-30 * np.eye(3)[None])
+    G = np.zeros((len(t), 3, 6))
+    G[:, :, :3] = np.eye(3)
+    G[:, :, 3:] = -dt[:, None, None] * np.eye(3)
+    H = np.einsum("kia,kij,kjb->ab", G, Wk, G)
+    g = np.einsum("kia,kij,kj->a", G, Wk, phi)
+    cov6 = np.linalg.pinv(H)
+    x = cov6 @ g
+    r = phi - np.einsum("kia,a->ki", G, x)
+    chi2 = float(np.einsum("ki,kij,kj->", r, Wk, r))
+    dof = 3 * len(t) - 6
+    return RateEstimate(omega_rad_s=x[3:], cov=cov6[3:, 3:], n_stars=len(t),
+                        chi2_dof=chi2 / dof if dof > 0 else math.nan, sign_resolved=True,
+                        source="attitudes")
+
+
+def fuse_rates(*estimates: RateEstimate) -> RateEstimate:
+    """Information-weighted combination; unsigned estimates take the sign nearest a signed one."""
+    if not estimates:
+        raise StarsmearError("nothing to fuse")
+    signed = [e for e in estimates if e.sign_resolved]
+    ref = signed[0].omega_rad_s if signed else estimates[0].omega_rad_s
+    H = np.zeros((3, 3))
+    g = np.zeros(3)
+    for e in estimates:
+        w = e.omega_rad_s
+        if not e.sign_resolved and np.dot(w, ref) < 0:
+            w = -w
+        I = np.linalg.pinv(e.cov)
+        H += I
+        g += I @ w
+    cov = np.linalg.pinv(H)
+    return RateEstimate(omega_rad_s=cov @ g, cov=cov, n_stars=sum(e.n_stars for e in estimates),
+                        sign_resolved=bool(signed), source="fused")
