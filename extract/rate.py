@@ -208,15 +208,17 @@ def rate_from_streaks(sensor: Sensor, xy: np.ndarray, blur_px: np.ndarray, blur_
     if bad.any() and (~bad).sum() >= 2:
         use = ~bad
         w, H, chi = solve(w, use)
-    cov = np.linalg.pinv(H)
-    dof = max(2 * int(use.sum()) - 3, 1)
     chi2 = float(chi[use].sum())
     resolved = sign_reference is not None
     if not resolved and _row_time_s(sensor) > 0:
-        _, _, chi_neg = solve(-w, use)
-        resolved = abs(float(chi_neg[use].sum()) - chi2) > 9.0
-        if float(chi_neg[use].sum()) < chi2 - 9.0:
-            w = -w
+        # the other sign, fitted with its own stretch
+        w_neg, H_neg, chi_neg = solve(-w, use)
+        chi2_neg = float(chi_neg[use].sum())
+        resolved = abs(chi2_neg - chi2) > 9.0
+        if chi2_neg < chi2:
+            w, H, chi2 = w_neg, H_neg, chi2_neg
+    cov = np.linalg.pinv(H)
+    dof = max(2 * int(use.sum()) - 3, 1)
     return RateEstimate(omega_rad_s=w, cov=cov, n_stars=int(use.sum()), chi2_dof=chi2 / dof,
                         sign_resolved=resolved, source="streaks")
 

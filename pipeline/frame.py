@@ -14,6 +14,8 @@ field           type                     filled by
 ``windows``     :class:`Windows`         ``render_windows`` / ``cut_windows``
 ``extractions`` (:class:`Extraction`,)   ``extract``
 ``scores``      (FrameScore,)            ``score``
+``prior``       loop.TrackState          the tracking loop (the previous frame's)
+``estimate``    loop.TrackState          ``attitude`` (None: tracking failed)
 ==============  =======================  =====================================
 
 The next stages (blind detection, identification, attitude, rate) add their
@@ -131,6 +133,8 @@ class FrameData:
     windows: Windows | None = None
     extractions: tuple[Extraction, ...] = ()
     scores: tuple = ()
+    prior: object | None = None
+    estimate: object | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.rng, np.random.Generator):
