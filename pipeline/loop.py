@@ -372,7 +372,9 @@ class Tracker:
             if can_track:
                 pipe = self._gyro if self._uses_gyro(k) else self._free
                 try:
-                    est = pipe.run(dataclasses.replace(data, prior=state)).estimate
+                    # the prediction spans the time since the last solved frame
+                    est = pipe.run(dataclasses.replace(data, prior=state,
+                                                       frame_interval_s=t - state.t_s)).estimate
                 except StarsmearError:
                     est = None
                 reacq = est is None

@@ -1,0 +1,83 @@
+"""The tracking loop: gyro-free tracking from a first acquisition, a dropped frame, a failed gyro."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from starsmear.catalog.load import load_catalog
+from starsmear.core.errors import StarsmearError
+from starsmear.pipeline.frame import FrameData
+from starsmear.pipeline.loop import LoopConfig, Tracker, loop_summary, truth_acquisition
+from starsmear.sim.attitude import AngularMotion
+from starsmear.sim.render import render
+from starsmear.sim.scene import scene_sequence
+from starsmear.sim.sensor import Sensor
+
+W = np.radians([2.6, 1.5, 0.4])  # 3 deg/s across the boresight and 0.4 deg/s of roll
+
+
+@pytest.fixture(scope="module")
+def sequence():
+    s = Sensor()
+    cat = load_catalog()
+    scenes = scene_sequence(1.0, 0.5, 0.2, sensor=s, exposure_s=0.05, frames=9, interval_s=0.1,
+                            motion=AngularMotion.constant(W), catalog=cat)
+    rng = np.random.default_rng(5)
+    frames = [FrameData(sensor=s, rng=rng, index=k, scene=sc, frame=render(sc, s, rng=rng),
+                        frame_interval_s=0.1) for k, sc in enumerate(scenes)]
+    return cat, frames
+
+
+def _tracker(cat, **kw):
+    return Tracker(acquire=truth_acquisition("mlfit"), catalog=cat, method="mlfit", **kw)
+
+
+def test_gyro_free_loop_tracks_with_its_own_rate(sequence):
+    cat, frames = sequence
+    recs = _tracker(cat, mode="gyro_free").run(frames)
+    # frame 0 is acquired, frame 1 too (one frame's streaks give the rate only up to its
+    # sign); from frame 2 on the windows come from the attitudes' own rate
+    assert [r.mode for r in recs[:3]] == ["lost-in-space", "lost-in-space", "tracking"]
+    assert all(r.mode == "tracking" for r in recs[2:])
+    assert all(r.correct for r in recs)
+    # 16 stars at ~0.1 px (7") each: the attitude is good to a few arcsec
+    assert np.median([r.cross_err_arcsec for r in recs]) < 10.0
+    # the rate from three attitudes 0.1 s apart, each ~3": ~3" * sqrt(2) / 0.2 s ~ 0.006 deg/s
+    err = np.array([r.rate_err_deg_s for r in recs[3:]])
+    assert np.all(np.abs(err[:, :2]) < 0.05)
+    s = loop_summary(recs)
+    assert s["correct_frac"] == 1.0 and s["reacquisitions"] == 0 and s["acquisitions"] == 2
+
+
+def test_loop_recovers_after_a_dropped_frame(sequence):
+    cat, frames = sequence
+    blank = frames[4].frame
+    blank = dataclasses.replace(blank, pixels=np.full_like(blank.pixels,
+                                                           int(blank.sensor.adc_bias_dn)))
+    seq = list(frames)
+    seq[4] = dataclasses.replace(frames[4], frame=blank)
+    recs = _tracker(cat, mode="gyro_free").run(seq)
+    assert not recs[4].solved and recs[4].correct is False
+    assert recs[4].reacquired  # tracking failed there, and the solver found nothing either
+    # frame 5 is predicted over the 0.2 s since frame 3 and tracked
+    assert all(r.correct for k, r in enumerate(recs) if k != 4)
+    assert recs[5].mode == "tracking"
+
+
+def test_failed_gyro_hands_over_without_reacquisition(sequence):
+    cat, frames = sequence
+    recs = _tracker(cat, mode="gyro_fail", config=LoopConfig(gyro_fail_frame=4)).run(frames)
+    assert recs[0].mode == "lost-in-space"
+    assert all(r.mode == "tracking" for r in recs[1:])  # the gyro gives the sign at once
+    assert all(r.correct for r in recs)
+
+
+def test_bad_mode_is_refused(sequence):
+    cat, _ = sequence
+    with pytest.raises(StarsmearError, match="loop mode"):
+        _tracker(cat, mode="psychic")
+    assert math.isfinite(LoopConfig().max_residual_arcsec)
