@@ -47,7 +47,8 @@ from ..sim.sensor import Sensor
 from .tracking import streak_vectors_px
 
 __all__ = ["RateEstimate", "streak_model_px", "rate_jacobian", "rate_from_streaks",
-           "rate_crlb", "marginal_blur_information", "rate_from_attitudes", "fuse_rates"]
+           "rate_crlb", "marginal_blur_information", "rate_from_attitudes", "fuse_rates",
+           "rate_from_image", "rolling_shutter_sign"]
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -299,3 +300,82 @@ def fuse_rates(*estimates: RateEstimate) -> RateEstimate:
     cov = np.linalg.pinv(H)
     return RateEstimate(omega_rad_s=cov @ g, cov=cov, n_stars=sum(e.n_stars for e in estimates),
                         sign_resolved=bool(signed), source="fused")
+
+
+def rate_from_image(image: np.ndarray, xy: np.ndarray, sensor: Sensor, exposure_s: float, *,
+                    omega_hint, max_stars: int = 30, sign_reference=None,
+                    config=None) -> RateEstimate | None:
+    """The rate from the streaks of one frame around detected stars.
+
+    Windows around the ``max_stars`` first centres ``xy`` (brightest first),
+    sized for the streak of ``omega_hint`` (e.g. the blind streak field of
+    :mod:`extract.streakfield`); each streak is fitted
+    (:func:`extract.streakfit.fit_streaks`) and the rate fitted to them
+    (:func:`rate_from_streaks`).  None when fewer than three streaks fit.
+    """
+    from .streakfit import fit_streaks
+    from .tracking import cut_windows
+
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)[:max_stars]
+    if len(xy) < 3:
+        return None
+    b0 = streak_model_px(sensor, xy, omega_hint, exposure_s)
+    L = float(np.max(np.hypot(b0[:, 0], b0[:, 1]), initial=0.0))
+    N = int(math.ceil(L + 6.0 * sensor.psf_sigma_px + 6.0))
+    N += 1 - N % 2
+    origins = np.floor(xy - (N - 1) / 2 + 0.5)
+    inside = ((origins[:, 0] >= 0) & (origins[:, 1] >= 0) & (origins[:, 0] + N <= sensor.width_px)
+              & (origins[:, 1] + N <= sensor.height_px))
+    if inside.sum() < 3:
+        return None
+    origins = origins[inside].astype(np.int64)
+    pixels = cut_windows(np.asarray(image), origins, N)
+    fit = fit_streaks(pixels, origins, xy[inside], b0[inside], sensor, config=config)
+    g = fit["ok"]
+    if g.sum() < 3:
+        return None
+    return rate_from_streaks(sensor, np.stack([fit["x"], fit["y"]], 1)[g],
+                             np.stack([fit["bx"], fit["by"]], 1)[g], fit["cov"][g][:, 2:4, 2:4],
+                             exposure_s, omega_hint=omega_hint, sign_reference=sign_reference)
+
+
+def rolling_shutter_sign(sensor: Sensor, xy: np.ndarray, u_icrs: np.ndarray, sigma_px,
+                         rate: RateEstimate) -> tuple[RateEstimate, np.ndarray, float]:
+    """The sign of a rate from identified stars under a rolling shutter, and the attitude.
+
+    Row y is exposed (y - c_y) tau after the centre row, so star i is seen at
+    t_i = (y_i - c_y) tau, along s_i = R(-omega t_i) C u_i with C the attitude
+    at the centre row's mid-exposure.  For each sign of omega the measured
+    directions are carried back to t = 0 and C solved (weighted SVD); the sign
+    whose residual chi^2 is smaller wins, resolved when the two differ by more
+    than 9.  Returns (the signed rate, C, chi^2 difference).  Without a
+    rolling shutter the rate is returned as it is, with the plain solution.
+    """
+    from .attitude import solve_wahba
+
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    u = np.asarray(u_icrs, dtype=float).reshape(-1, 3)
+    sig = np.broadcast_to(np.asarray(sigma_px, dtype=float), (len(xy),)) / sensor.focal_length_px
+    wts = 1.0 / sig ** 2
+    s = unproject(sensor, xy[:, 0], xy[:, 1])
+    tau = _row_time_s(sensor)
+    t = (xy[:, 1] - sensor.cy_px) * tau
+
+    def solve(w):
+        # s_i = R(-w t_i) C u_i  =>  C u_i = R(w t_i) s_i
+        back = Rotation.from_rotvec(np.outer(t, w)).apply(s)
+        C = solve_wahba(back, u, wts)
+        r = np.linalg.norm(back - u @ C.T, axis=1)
+        return C, float(np.sum(wts * r * r))
+
+    w = rate.omega_rad_s
+    C_pos, chi_pos = solve(w)
+    if tau <= 0 or rate.sign_resolved:
+        return rate, C_pos, 0.0
+    C_neg, chi_neg = solve(-w)
+    d = chi_neg - chi_pos
+    if d < 0:
+        rate, C_pos = rate.flipped(), C_neg
+    signed = RateEstimate(omega_rad_s=rate.omega_rad_s, cov=rate.cov, n_stars=rate.n_stars,
+                          chi2_dof=rate.chi2_dof, sign_resolved=abs(d) > 9.0, source=rate.source)
+    return signed, C_pos, abs(d)

@@ -54,7 +54,7 @@ class StreakFitConfig:
     """
 
     iterations: int = 5
-    substep_px: float = 1.0
+    substep_px: float = 0.5
     max_shift_px: float = 4.0
     max_blur_change: float = 0.5
 

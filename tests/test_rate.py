@@ -158,3 +158,52 @@ def test_streak_fit_and_rate_reach_their_bounds(rendered_frames):
     assert np.all(rms[:2] < 2.2 * bounds[:, :2].mean(0))
     # the stated errors are the bound's size (fitted covariance vs Fisher information)
     np.testing.assert_allclose(stated.mean(0), bounds.mean(0), rtol=0.35)
+
+
+@pytest.fixture(scope="module")
+def rolling_frame():
+    """A full rendered frame, 20 us/row rolling shutter, 3 deg/s, 50 ms."""
+    from starsmear.sim.render import render
+    from starsmear.sim.scene import scene_sequence
+    s = dataclasses.replace(Sensor(), row_readout_us=20.0)
+    w = np.array([2.6, 1.5, 0.3]) * DEG
+    sc = scene_sequence(2.0, -0.3, 1.0, sensor=s, exposure_s=0.05, frames=1, interval_s=0.1,
+                        motion=AngularMotion.constant(w))[0]
+    return s, w, sc, render(sc, s, rng=7)
+
+
+def test_rolling_shutter_gives_the_sign_and_the_attitude(rolling_frame):
+    from starsmear.core.units import radec_to_unit
+    from starsmear.extract.attitude import attitude_error_arcsec, solve_wahba
+    from starsmear.extract.rate import RateEstimate, rolling_shutter_sign
+    from starsmear.sim.camera import unproject
+    s, w, sc, frame = rolling_frame
+    g = frame.guide
+    xy = np.stack([g["X"], g["Y"]], 1) + np.random.default_rng(0).normal(0, 0.1, (len(g), 2))
+    u = radec_to_unit(np.radians(g["RA_DEG"]), np.radians(g["DEC_DEG"]))
+    for sign in (1, -1):
+        unsigned = RateEstimate(omega_rad_s=sign * w, cov=np.eye(3) * 1e-8, n_stars=30,
+                                sign_resolved=False)
+        rate, C, dchi2 = rolling_shutter_sign(s, xy, u, 0.1, unsigned)
+        assert rate.sign_resolved and dchi2 > 100
+        np.testing.assert_allclose(rate.omega_rad_s, w)
+    # the skew-corrected attitude beats the plain solution, which mixes the rows' times
+    plain = solve_wahba(unproject(s, xy[:, 0], xy[:, 1]), u)
+    e_rs = attitude_error_arcsec(C, sc.attitude)
+    e_plain = attitude_error_arcsec(plain, sc.attitude)
+    # 114 stars at 0.1 px: ~1" across, ~7" in roll; the plain solution is off by the skew
+    # (the frame's rows span 20 ms, 0.06 deg at 3 deg/s)
+    assert e_rs[0] < 2.0 and e_rs[0] < 0.4 * e_plain[0]
+    assert e_rs[1] < 20.0 and e_rs[1] < 0.1 * e_plain[1]
+
+
+def test_rate_from_image_around_detections(rolling_frame):
+    from starsmear.extract.rate import rate_from_image
+    s, w, sc, frame = rolling_frame
+    g = frame.guide[np.argsort(frame.guide["VMAG"])]
+    xy = np.stack([g["X"], g["Y"]], 1) + 0.3  # detections a little off
+    est = rate_from_image(frame.pixels, xy, s, 0.05, omega_hint=-1.1 * w, sign_reference=w)
+    assert est is not None and est.sign_resolved
+    z = (est.omega_rad_s - w) / est.sigma_rad_s
+    assert np.all(np.abs(z) < 4), z
+    assert np.all(est.sigma_rad_s[:2] < 0.012 * DEG)
