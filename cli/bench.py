@@ -43,6 +43,13 @@ def add_arguments(p) -> None:
                    help="plate-scale residuals to scan (ppm)")
     g.add_argument("--calibrate-workers", type=int, default=1, metavar="W",
                    help="workers of the calibration sweeps (default 1: in-process)")
+    g = p.add_argument_group("sections rate and loop (the rate from the image, the gyro-free loop)")
+    g.add_argument("--rate-frames", type=int, default=100, metavar="N",
+                   help="random pointings per cell of the rate section (default 100)")
+    g.add_argument("--loop-sequences", type=int, default=50, metavar="N",
+                   help="sequences of the loop section at 10 deg/s (default 50)")
+    g.add_argument("--loop-frames", type=int, default=100, metavar="N",
+                   help="frames per sequence (default 100)")
 
 
 def _list(text: str, kind=float) -> tuple:
@@ -71,6 +78,9 @@ def run(args) -> int:
     if args.reproduce_frames is not None:
         validate.whole("--reproduce-frames", args.reproduce_frames, minimum=1,
                        maximum=validate.MAX_FRAMES)
+    for name, v in (("--rate-frames", args.rate_frames), ("--loop-sequences", args.loop_sequences),
+                    ("--loop-frames", args.loop_frames)):
+        validate.whole(name, v, minimum=1, maximum=validate.MAX_FRAMES)
     check_output(args.output)
     opts = BenchOptions(
         quick=args.quick, seed=args.seed, reproduce_frames=args.reproduce_frames,
@@ -78,7 +88,9 @@ def run(args) -> int:
         sweep_repeats=args.sweep_repeats, sweep_chunk_frames=args.sweep_chunk_frames,
         sweep_methods=tuple(m for m in args.sweep_methods.split(",") if m),
         calibrate_frames=args.calibrate_frames, calibrate_q_e=_list(args.calibrate_q),
-        calibrate_ppm=_list(args.calibrate_ppm), calibrate_workers=args.calibrate_workers)
+        calibrate_ppm=_list(args.calibrate_ppm), calibrate_workers=args.calibrate_workers,
+        rate_frames=args.rate_frames, loop_sequences=args.loop_sequences,
+        loop_frames=args.loop_frames)
     text = to_markdown(run_sections(sections, opts), opts)
     with atomic_write(args.output) as tmp:
         tmp.write_text(text)

@@ -15,7 +15,7 @@ import sys
 
 from ..core.errors import Interrupted, StarsmearError
 
-COMMANDS = ("catalog", "render", "extract", "reproduce", "sweep", "plot", "bench")
+COMMANDS = ("catalog", "render", "extract", "reproduce", "sweep", "plot", "bench", "track")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -440,3 +440,47 @@ def truth_acquisition(method: str = "simple", *, max_windows: int = 16):
         return Acquisition(attitude=C, attitude_cov=cov, rate=None, stars_matched=len(ok))
 
     return acquire
+
+
+def lis_acquisition(*, catalog, db=None, refine_rate: bool = True, max_rate_stars: int = 30):
+    """An ``acquire`` that solves the full frame lost in space
+    (:func:`extract.lis.solve_image`), refines the blind rate from the streaks
+    around the detections (:func:`extract.rate.rate_from_image`) and, under a
+    rolling shutter, takes its sign and the skew-corrected attitude from the
+    identified stars (:func:`extract.rate.rolling_shutter_sign`)."""
+    from ..extract.lis import solve_image
+    from ..extract.rate import rate_from_image, rolling_shutter_sign
+
+    order = np.argsort(catalog.ids)
+
+    def unit(ids, epoch_jyear):
+        pos = order[np.searchsorted(catalog.ids[order], ids)]
+        return catalog.unit_vectors_at(epoch_jyear, pos)
+
+    def acquire(data: FrameData) -> Acquisition | None:
+        frame = _need(data, "frame")
+        sol = solve_image(frame.pixels, data.sensor, exposure_s=data.exposure_s, db=db)
+        if not sol.solved:
+            return None
+        ident, sf = sol.ident, sol.field
+        rate = RateEstimate(omega_rad_s=np.asarray(sf.omega_rad_s, float),
+                            cov=np.asarray(sf.cov_rad2_s2, float), n_stars=int(sf.n_used),
+                            sign_resolved=False, source="streak field")
+        det = sol.detections
+        if refine_rate and len(det) >= 3:
+            bright = np.argsort(-np.asarray(det["flux"], float), kind="stable")
+            xy = np.stack([det["x"], det["y"]], 1)[bright]
+            better = rate_from_image(frame.pixels, xy, data.sensor, data.exposure_s,
+                                     omega_hint=rate.omega_rad_s, max_stars=max_rate_stars)
+            if better is not None:
+                rate = better
+        C, cov = ident.attitude, ident.cov_rad2
+        if data.sensor.row_readout_us > 0 and len(ident.ids) >= 3:
+            k = ident.det_index
+            u = unit(ident.ids, _frame_epoch_jyear(data))
+            rate, C, _ = rolling_shutter_sign(data.sensor, np.stack([det["x"][k], det["y"][k]], 1),
+                                              u, sol.sigma_px[k], rate)
+        return Acquisition(attitude=C, attitude_cov=cov, rate=rate,
+                           stars_matched=len(ident.ids))
+
+    return acquire

@@ -10,7 +10,7 @@ module here with ``run_section(options, sensor) -> list[Table]``; the library re
 tables (and their Markdown, :func:`to_markdown`), the CLI prints and writes them.
 
 Sections (the default list is :data:`DEFAULT_SECTIONS`; ``sweep`` and ``calibrate`` take
-minutes and run only when named):
+minutes and run only when named, as do ``rate`` and ``loop``):
 
 ``render``
     the renderer stage by stage: whole frame and windows against their targets, and the
@@ -30,7 +30,11 @@ minutes and run only when named):
 ``sweep`` (opt-in)
     ``starsmear sweep`` with 1 vs 2 local workers in fresh processes (:mod:`.sweep`);
 ``calibrate`` (opt-in, an experiment)
-    the reproduction's calibration scan (:mod:`experiments.calibrate`).
+    the reproduction's calibration scan (:mod:`experiments.calibrate`);
+``rate`` (opt-in)
+    the body rate from one frame against its Cramér-Rao bound (:mod:`.rate`);
+``loop`` (opt-in)
+    the tracking loop with a gyro, without one, and with a failing gyro (:mod:`.rate`).
 
 GalSim and SEP are bench-only dependencies, imported by their sections.
 """
@@ -54,7 +58,7 @@ __all__ = ["SECTIONS", "DEFAULT_SECTIONS", "BenchOptions", "Table", "run_section
 SECTIONS: dict[str, str] = {
     "render": "render", "peers": "peers", "templates": "templates", "extract": "extraction",
     "fullframe": "fullframe", "crlb": "crlb", "reproduce": "reproduce", "sweep": "sweep",
-    "calibrate": "calibrate",
+    "calibrate": "calibrate", "rate": "rate", "loop": "loop",
 }
 #: what ``starsmear bench`` runs without ``--sections`` (not the long sweep and calibrate)
 DEFAULT_SECTIONS: tuple[str, ...] = ("render", "peers", "templates", "extract", "fullframe",

@@ -30,6 +30,8 @@ class BenchOptions:
     sweep_methods : methods of the timed sweeps
     calibrate_frames, calibrate_q_e, calibrate_ppm, calibrate_workers : the calibration scan
         (:func:`experiments.calibrate.calibration_scan`)
+    rate_frames : frames (random pointings) per cell of the ``rate`` section
+    loop_sequences, loop_frames : sequences and frames per sequence of the ``loop`` section
     """
 
     quick: bool = False
@@ -45,6 +47,9 @@ class BenchOptions:
     calibrate_q_e: tuple[float, ...] = (36000.0, 40000.0, 44000.0, 48000.0, 100000.0)
     calibrate_ppm: tuple[float, ...] = (0.0, 1700.0, 1850.0)
     calibrate_workers: int = 1
+    rate_frames: int = 100
+    loop_sequences: int = 50
+    loop_frames: int = 100
 
     def n_repeats(self, full: int = 9, quick: int = 3) -> int:
         """Repeats of a timing (its median is reported): ``repeats`` if given."""
