@@ -15,7 +15,7 @@ import sys
 
 from ..core.errors import Interrupted, StarsmearError
 
-COMMANDS = ("catalog", "render", "extract", "reproduce", "sweep", "plot", "bench", "track")
+COMMANDS = ("catalog", "render", "extract", "solve", "track", "reproduce", "sweep", "plot", "bench")
 
 
 class _Parser(argparse.ArgumentParser):
