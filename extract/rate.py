@@ -61,6 +61,7 @@ class RateEstimate:
     chi2_dof : reduced chi^2 of the fit (nan when not defined)
     sign_resolved : False when omega is known only up to its sign
     source : "streaks", "attitudes" or "fused"
+    accel_rad_s2 : (3,) angular acceleration, when the estimate has one
     """
 
     omega_rad_s: np.ndarray
@@ -69,15 +70,17 @@ class RateEstimate:
     chi2_dof: float = math.nan
     sign_resolved: bool = True
     source: str = "streaks"
+    accel_rad_s2: np.ndarray | None = None
 
     @property
     def sigma_rad_s(self) -> np.ndarray:
         return np.sqrt(np.clip(np.diagonal(self.cov), 0.0, None))
 
     def flipped(self) -> RateEstimate:
+        a = None if self.accel_rad_s2 is None else -self.accel_rad_s2
         return RateEstimate(omega_rad_s=-self.omega_rad_s, cov=self.cov, n_stars=self.n_stars,
                             chi2_dof=self.chi2_dof, sign_resolved=self.sign_resolved,
-                            source=self.source)
+                            source=self.source, accel_rad_s2=a)
 
 
 def _row_time_s(sensor: Sensor) -> float:
@@ -247,39 +250,60 @@ def rate_crlb(sensor: Sensor, xy: np.ndarray, omega_rad_s, exposure_s: float,
     return np.linalg.pinv(H)
 
 
-def rate_from_attitudes(times_s, attitudes, covs=None) -> RateEstimate:
-    """Constant body rate from K >= 2 attitudes (ICRS -> sensor) at ``times_s``.
+def rate_from_attitudes(times_s, attitudes, covs=None, *, accel: bool | None = None,
+                        accel_sigmas: float = 4.0) -> RateEstimate:
+    """Body rate at the last of K >= 2 attitudes (ICRS -> sensor) at ``times_s``.
 
     ``covs`` (K, 3, 3): each attitude's error covariance (rad^2, sensor axes);
-    default equal weights of 1 arcsec^2.  Fits phi_k = a - omega (t_k - t_0),
-    phi_k the rotation vector of C_k C_0^T.
+    default equal weights of 1 arcsec^2.  Fits phi_k = a - omega dt_k -
+    alpha dt_k^2 / 2, phi_k the rotation vector of C_k C_K^T and dt_k = t_k -
+    t_K (omega is the rate at the last attitude): with ``accel`` True the
+    angular acceleration alpha is fitted (K >= 4), False it is zero, None
+    (default) it is kept when K >= 4 and it is significant (alpha^T
+    cov_alpha^-1 alpha > ``accel_sigmas``^2), so that a slew that speeds up is
+    followed without the lag of a constant-rate line.
     """
     t = np.asarray(times_s, dtype=float).reshape(-1)
     C = np.asarray(attitudes, dtype=float).reshape(-1, 3, 3)
-    if len(t) != len(C) or len(t) < 2:
+    K = len(t)
+    if K != len(C) or K < 2:
         raise StarsmearError("the rate from attitudes needs two or more attitudes with times")
     if np.any(np.diff(t) <= 0):
         raise StarsmearError("attitude times must increase")
+    if accel and K < 4:
+        raise StarsmearError("an angular acceleration needs four or more attitudes")
     if covs is None:
-        covs = np.broadcast_to(np.eye(3) * (math.radians(1 / 3600)) ** 2, (len(t), 3, 3))
+        covs = np.broadcast_to(np.eye(3) * (math.radians(1 / 3600)) ** 2, (K, 3, 3))
     covs = np.asarray(covs, dtype=float).reshape(-1, 3, 3)
-    phi = Rotation.from_matrix(C @ C[0].T).as_rotvec()
-    dt = t - t[0]
-    # per axis-independent weighted line fit, with full 3 x 3 weights: unknowns (a, omega)
+    phi = Rotation.from_matrix(C @ C[-1].T).as_rotvec()
+    dt = t - t[-1]
     Wk = np.linalg.inv(covs + 1e-30 * np.eye(3)[None])
-    G = np.zeros((len(t), 3, 6))
-    G[:, :, :3] = np.eye(3)
-    G[:, :, 3:] = -dt[:, None, None] * np.eye(3)
-    H = np.einsum("kia,kij,kjb->ab", G, Wk, G)
-    g = np.einsum("kia,kij,kj->a", G, Wk, phi)
-    cov6 = np.linalg.pinv(H)
-    x = cov6 @ g
-    r = phi - np.einsum("kia,a->ki", G, x)
-    chi2 = float(np.einsum("ki,kij,kj->", r, Wk, r))
-    dof = 3 * len(t) - 6
-    return RateEstimate(omega_rad_s=x[3:], cov=cov6[3:, 3:], n_stars=len(t),
+
+    def fit(with_accel: bool):
+        m = 9 if with_accel else 6
+        G = np.zeros((K, 3, m))
+        G[:, :, :3] = np.eye(3)
+        G[:, :, 3:6] = -dt[:, None, None] * np.eye(3)
+        if with_accel:
+            G[:, :, 6:9] = -0.5 * (dt * dt)[:, None, None] * np.eye(3)
+        H = np.einsum("kia,kij,kjb->ab", G, Wk, G)
+        g = np.einsum("kia,kij,kj->a", G, Wk, phi)
+        cov = np.linalg.pinv(H)
+        x = cov @ g
+        r = phi - np.einsum("kia,a->ki", G, x)
+        return x, cov, float(np.einsum("ki,kij,kj->", r, Wk, r)), 3 * K - m
+
+    x, cov, chi2, dof = fit(False)
+    alpha = None
+    if accel or (accel is None and K >= 4):
+        xa, cova, chi2a, dofa = fit(True)
+        a = xa[6:9]
+        significant = float(a @ np.linalg.solve(cova[6:9, 6:9], a)) > accel_sigmas ** 2
+        if accel or significant:
+            x, cov, chi2, dof, alpha = xa, cova, chi2a, dofa, a
+    return RateEstimate(omega_rad_s=x[3:6], cov=cov[3:6, 3:6], n_stars=K,
                         chi2_dof=chi2 / dof if dof > 0 else math.nan, sign_resolved=True,
-                        source="attitudes")
+                        source="attitudes", accel_rad_s2=alpha)
 
 
 def fuse_rates(*estimates: RateEstimate) -> RateEstimate:

@@ -97,7 +97,7 @@ class LoopConfig:
     min_stars: int = 4
     max_residual_arcsec: float = 120.0
     outlier_arcsec: float = 150.0
-    rate_frames: int = 3
+    rate_frames: int = 4
     gyro_fail_frame: int = 50
     guide_mag_max: float = 6.38
     window_min_px: int = 15
@@ -142,7 +142,12 @@ class Predict:
             if prior.rate is None or not prior.rate.sign_resolved:
                 raise StarsmearError("predict: the prior has no signed rate")
             w, w_cov = prior.rate.omega_rad_s, prior.rate.cov
-        C_pred = propagate(prior.attitude, AngularMotion.constant(w), dt)
+        alpha = None if self.gyro_rate is not None or prior.rate is None else prior.rate.accel_rad_s2
+        motion = (AngularMotion.constant(w) if alpha is None
+                  else AngularMotion(rate_rad_s=w, accel_rad_s2=alpha))
+        C_pred = propagate(prior.attitude, motion, dt)
+        if alpha is not None:  # the rate at this frame's mid-exposure
+            w = w + alpha * dt
         stars = stars_in_field(self.catalog, C_pred, sensor, epoch=_frame_epoch_jyear(data),
                                motion=AngularMotion.constant(w), exposure_s=T,
                                max_vmag=cfg.guide_mag_max)

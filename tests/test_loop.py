@@ -81,3 +81,22 @@ def test_bad_mode_is_refused(sequence):
     with pytest.raises(StarsmearError, match="loop mode"):
         _tracker(cat, mode="psychic")
     assert math.isfinite(LoopConfig().max_residual_arcsec)
+
+
+def test_gyro_free_loop_tracks_a_slew_that_speeds_up():
+    # 0 -> 10 deg/s in 2 s: the rate from the last four attitudes with a fitted
+    # acceleration predicts the windows without a re-acquisition
+    s = Sensor()
+    cat = load_catalog()
+    alpha = np.radians([4.33, 2.5, 0.0])
+    scenes = scene_sequence(4.0, -0.7, 0.5, sensor=s, exposure_s=0.05, frames=21,
+                            interval_s=0.1, motion=AngularMotion(accel_rad_s2=alpha), catalog=cat)
+    rng = np.random.default_rng(3)
+    frames = [FrameData(sensor=s, rng=rng, index=k, scene=sc, frame=render(sc, s, rng=rng),
+                        frame_interval_s=0.1) for k, sc in enumerate(scenes)]
+    recs = _tracker(cat, mode="gyro_free").run(frames)
+    assert all(r.correct for r in recs)
+    assert sum(r.mode == "lost-in-space" for r in recs) == 2 and not any(r.reacquired for r in recs)
+    # once the acceleration is in the fit (four attitudes), the rate follows the slew
+    err = np.array([r.rate_err_deg_s for r in recs[6:]])
+    assert np.all(np.abs(err[:, :2]) < 0.1)

@@ -103,6 +103,27 @@ def test_rate_from_attitudes_recovers_a_constant_rate():
         rate_from_attitudes(t[::-1], Cs)
 
 
+def test_rate_from_attitudes_follows_an_acceleration():
+    # a slew speeding up at 5 deg/s^2: the constant-rate line lags by alpha * (span / 2);
+    # the fitted acceleration gives the rate at the last attitude (to the integration's
+    # second order)
+    alpha = np.array([4.33, 2.5, 0.0]) * DEG
+    C0 = Rotation.from_euler("zyx", [10, 20, 30], degrees=True).as_matrix()
+    t = np.arange(5) * 0.1 + 1.0
+    Cs = propagate(C0, AngularMotion(accel_rad_s2=alpha), t)
+    w_last = alpha * t[-1]
+    line = rate_from_attitudes(t, Cs, accel=False)
+    fit = rate_from_attitudes(t, Cs)
+    assert fit.accel_rad_s2 is not None
+    lag = np.abs(line.omega_rad_s - w_last)
+    np.testing.assert_allclose(lag, np.abs(alpha) * 0.2, rtol=0.05, atol=1e-6)
+    np.testing.assert_allclose(fit.omega_rad_s, w_last, atol=2e-3 * DEG)
+    np.testing.assert_allclose(fit.accel_rad_s2, alpha, atol=0.02 * DEG)
+    # a constant rate keeps no acceleration
+    const = propagate(C0, AngularMotion.constant(alpha), t)
+    assert rate_from_attitudes(t, const).accel_rad_s2 is None
+
+
 def test_fuse_takes_the_sign_from_the_signed_estimate():
     w = np.array([0.05, 0.0, 0.01])
     from starsmear.extract.rate import RateEstimate
