@@ -30,6 +30,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..catalog.stars import julian_year_tt
 from ..core.errors import StarsmearError
@@ -210,6 +211,12 @@ class SolveAttitude:
         if len(ok) < cfg.min_stars:
             return dataclasses.replace(data, estimate=None)
         body = unproject(data.sensor, det["x"][ok], det["y"][ok])
+        tau = data.sensor.row_readout_us * 1e-6
+        if tau > 0 and data.plan is not None:
+            # a rolling shutter sees star i at t_i = (y_i - c_y) tau: carry its direction
+            # back to the centre row's mid-exposure with the rate the windows were planned with
+            t_i = (det["y"][ok] - data.sensor.cy_px) * tau
+            body = Rotation.from_rotvec(np.outer(t_i, data.plan.omega_gyro_rad_s)).apply(body)
         ref = guide.u_icrs[w.star_index[ok]]
         C = solve_wahba(body, ref)
         res = np.arccos(np.clip(np.einsum("ij,ij->i", body, ref @ C.T), -1, 1)) * RAD_TO_ARCSEC

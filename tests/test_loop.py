@@ -100,3 +100,20 @@ def test_gyro_free_loop_tracks_a_slew_that_speeds_up():
     # once the acceleration is in the fit (four attitudes), the rate follows the slew
     err = np.array([r.rate_err_deg_s for r in recs[6:]])
     assert np.all(np.abs(err[:, :2]) < 0.1)
+
+
+def test_rolling_shutter_loop_reports_the_centre_rows_attitude():
+    # 20 us/row: the rows span 20 ms, 0.06 deg at 3 deg/s; without carrying each star back
+    # to the centre row's time the roll error is ~100" (the skew); with it, a few arcsec
+    s = dataclasses.replace(Sensor(), row_readout_us=20.0)
+    cat = load_catalog()
+    scenes = scene_sequence(1.0, 0.5, 0.2, sensor=s, exposure_s=0.05, frames=6, interval_s=0.1,
+                            motion=AngularMotion.constant(W), catalog=cat)
+    rng = np.random.default_rng(2)
+    frames = [FrameData(sensor=s, rng=rng, index=k, scene=sc, frame=render(sc, s, rng=rng),
+                        frame_interval_s=0.1) for k, sc in enumerate(scenes)]
+    recs = _tracker(cat, mode="gyro").run(frames)
+    tracked = [r for r in recs if r.mode == "tracking"]
+    assert len(tracked) == 5 and all(r.correct for r in tracked)
+    assert max(r.cross_err_arcsec for r in tracked) < 10.0
+    assert max(r.roll_err_arcsec for r in tracked) < 40.0

@@ -36,7 +36,7 @@ def test_streak_model_against_first_order_analytics():
     # at the boresight b = f T (-w_y, w_x); a pure roll moves a star at radius r
     # tangentially by w_z T r (first order in w T; 3 deg/s x 50 ms = 2.6 mrad, so the
     # second-order terms are < 0.3 % of b)
-    s = Sensor()
+    s = dataclasses.replace(Sensor(), row_readout_us=0.0)
     T = 0.05
     f = s.focal_length_px
     w = np.array([2.0, -1.0, 0.0]) * DEG
