@@ -39,6 +39,12 @@ def add_arguments(p) -> None:
                    help="local worker processes (default: all cores; 1 runs in-process)")
     g.add_argument("--scheduler", metavar="ADDRESS", help="existing Dask scheduler, tcp://host:port")
     p.add_argument("--chunk-frames", type=int, default=10, help="frames per task (default 10)")
+    p.add_argument("--loop", choices=("gyro", "gyro_free", "gyro_fail"), default=None,
+                   help="run the tracking loop over sequences of full frames (lost in space on "
+                        "the first) instead of independent frames; --methods are the tracking "
+                        "extractors")
+    p.add_argument("--sequence-frames", type=int, default=None, metavar="N",
+                   help="frames per sequence of a --loop sweep (default 100; one task each)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep")
     p.add_argument("--overwrite", action="store_true", help="replace an existing results file")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -86,6 +92,10 @@ def build_grid(args):
             raise StarsmearError("--methods is empty")
     if args.frames is not None:
         data["frames"] = args.frames
+    if args.loop is not None:
+        data["loop"] = args.loop
+    if args.sequence_frames is not None:
+        data["sequence_frames"] = args.sequence_frames
     if args.seed is not None:
         data["seed"] = args.seed
     if args.sensor:

@@ -22,6 +22,9 @@ run on the same frames.  TOML keys (all optional but ``rates_deg_s``,
     max_tracked = 0              # 0: every guide star in the field
     guide_mag_max = 6.38
     model_scale_error_ppm = 0    # plate-scale error of the camera model used in scoring
+    loop = ""                    # "gyro", "gyro_free" or "gyro_fail": the tracking loop over
+    sequence_frames = 100        #   sequences of full frames (experiments.loop_runner)
+    gyro_fail_frame = -1         #   first frame without the gyro (-1: half the sequence)
     [sensor]                     # any Sensor field
     read_noise_e = 30
     [tracking]                   # any field of extract.tracking's error model
@@ -100,6 +103,9 @@ class Grid:
     table: int | None = None
     sweep: str | None = None
     paper_exposures_ms: tuple[float, ...] = ()
+    loop: str = ""
+    sequence_frames: int = 100
+    gyro_fail_frame: int = -1
 
     def __post_init__(self) -> None:
         for name in _LIST_KEYS:
@@ -172,6 +178,12 @@ class Grid:
         object.__setattr__(self, "seed", validate.seed("grid: seed", self.seed))
         whole("window_px", minimum=0)
         whole("max_tracked", minimum=0)
+        whole("sequence_frames", minimum=2, maximum=validate.MAX_FRAMES)
+        whole("gyro_fail_frame", minimum=-1)
+        modes = ("", "gyro", "gyro_free", "gyro_fail")  # pipeline.loop.LOOP_MODES
+        if self.loop not in modes:
+            raise StarsmearError(f"grid: loop must be one of {', '.join(repr(m) for m in modes)}, "
+                                 f"got {self.loop!r}")
         if self.table is not None:
             whole("table")
 

@@ -140,6 +140,10 @@ def run_chunk(grid_map: dict, cond_index: int, frame_start: int, frame_stop: int
     full = Grid(**grid_map)
     cond = full.conditions()[cond_index]
     grid = full.for_condition(cond)  # the condition's sensor and tracking
+    if grid.loop:  # a task of a loop grid is one whole sequence
+        from .loop_runner import run_sequence
+
+        return run_sequence(grid, cond_index, cond, frame_start, frame_stop)
     sensor = grid.make_sensor()
     pipe = grid_pipeline(grid, sensor)
     records = []
@@ -151,12 +155,20 @@ def run_chunk(grid_map: dict, cond_index: int, frame_start: int, frame_stop: int
 
 def result_columns(grid: Grid) -> list[str]:
     """The result file's columns: :data:`RESULT_COLUMNS` with one column per extra axis
-    (``vary``) after the rate axis."""
+    (``vary``) after the rate axis; a loop grid's are :func:`loop_runner.loop_result_columns`."""
+    if grid.loop:
+        from .loop_runner import loop_result_columns
+
+        return loop_result_columns(grid)
     return [*RESULT_COLUMNS[:3], *grid.vary, *RESULT_COLUMNS[3:]]
 
 
 def summary_rows(grid: Grid, records: list[dict]) -> list[dict]:
     """One row per (condition, method), in grid order."""
+    if grid.loop:
+        from .loop_runner import loop_summary_rows
+
+        return loop_summary_rows(grid, records)
     rows = []
     for ci, cond in enumerate(grid.conditions()):
         pix = grid.for_condition(cond).make_sensor().pixel_angle_rad * RAD_TO_ARCSEC

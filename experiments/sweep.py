@@ -47,7 +47,10 @@ def parts_dir(results: Path) -> Path:
 
 
 def tasks_of(grid: Grid, chunk_frames: int) -> list[tuple[int, int, int]]:
-    """(condition index, first frame, stop frame) of every task."""
+    """(condition index, first frame, stop frame) of every task (of a loop grid: one
+    sequence each)."""
+    if grid.loop:
+        chunk_frames = grid.sequence_frames
     out = []
     for ci in range(len(grid.conditions())):
         for start in range(0, grid.frames, chunk_frames):
@@ -126,6 +129,8 @@ def check_size(grid: Grid, chunk_frames: int = 10) -> None:
 
 
 def _check_task_count(grid: Grid, chunk_frames: int) -> None:
+    if grid.loop:
+        chunk_frames = grid.sequence_frames
     n = len(grid.conditions()) * math.ceil(grid.frames / chunk_frames)
     if n > MAX_TASKS:
         raise StarsmearError(f"the sweep would be {n} tasks ({len(grid.conditions())} conditions x "
