@@ -322,8 +322,9 @@ def fuse_rates(*estimates: RateEstimate) -> RateEstimate:
         H += I
         g += I @ w
     cov = np.linalg.pinv(H)
+    accel = next((e.accel_rad_s2 for e in signed if e.accel_rad_s2 is not None), None)
     return RateEstimate(omega_rad_s=cov @ g, cov=cov, n_stars=sum(e.n_stars for e in estimates),
-                        sign_resolved=bool(signed), source="fused")
+                        sign_resolved=bool(signed), source="fused", accel_rad_s2=accel)
 
 
 def rate_from_image(image: np.ndarray, xy: np.ndarray, sensor: Sensor, exposure_s: float, *,

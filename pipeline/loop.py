@@ -36,7 +36,7 @@ from ..catalog.stars import julian_year_tt
 from ..core.errors import StarsmearError
 from ..core.units import RAD_TO_ARCSEC
 from ..extract.attitude import attitude_error_arcsec, solve_wahba
-from ..extract.rate import RateEstimate, rate_from_attitudes
+from ..extract.rate import RateEstimate, fuse_rates, rate_from_attitudes
 from ..extract.tracking import TrackingConfig, TrackingWindows, streak_vectors_px
 from ..sim.attitude import AngularMotion, propagate, radec_roll_from_attitude
 from ..sim.camera import project, unproject
@@ -365,7 +365,10 @@ class Tracker:
         rate = a.rate
         if len(history) >= 2:
             ts, Cs, covs = zip(*history, strict=True)
-            rate = rate_from_attitudes(ts, np.stack(Cs), np.stack(covs))
+            line = rate_from_attitudes(ts, np.stack(Cs), np.stack(covs))
+            # this frame's own streaks measure the rate too (best about the boresight, where
+            # the attitudes' roll is weak): the line gives their sign
+            rate = line if a.rate is None else fuse_rates(line, a.rate)
         return TrackState(t_s=t, attitude=a.attitude, attitude_cov=a.attitude_cov, rate=rate,
                           history=history, mode="lost-in-space", stars_matched=a.stars_matched)
 
