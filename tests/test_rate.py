@@ -228,3 +228,24 @@ def test_rate_from_image_around_detections(rolling_frame):
     z = (est.omega_rad_s - w) / est.sigma_rad_s
     assert np.all(np.abs(z) < 4), z
     assert np.all(est.sigma_rad_s[:2] < 0.012 * DEG)
+
+
+def test_pure_roll_from_a_rendered_frame():
+    # 10 deg/s about the boresight: streaks are tangential, |b| = w_z T r (4.4 px at r = 500);
+    # the field's variation gives w_z, the across components stay near zero
+    from starsmear.extract.rate import rate_from_image
+    from starsmear.sim.render import render
+    from starsmear.sim.scene import scene_sequence
+    s = dataclasses.replace(Sensor(), row_readout_us=0.0)
+    w = np.array([0.0, 0.0, 10.0]) * DEG
+    sc = scene_sequence(3.0, 0.4, 0.0, sensor=s, exposure_s=0.05, frames=1, interval_s=0.1,
+                        motion=AngularMotion.constant(w))[0]
+    frame = render(sc, s, rng=11)
+    g = frame.guide[np.argsort(frame.guide["VMAG"])]
+    est = rate_from_image(frame.pixels, np.stack([g["X"], g["Y"]], 1), s, 0.05,
+                          omega_hint=[0.0, 0.0, 9.0 * DEG], max_stars=60)
+    assert est is not None
+    e = est.omega_rad_s * np.sign(est.omega_rad_s[2])
+    z = (e - w) / est.sigma_rad_s
+    assert np.all(np.abs(z) < 4), z
+    assert est.sigma_rad_s[2] < 0.1 * DEG
