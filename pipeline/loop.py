@@ -472,9 +472,21 @@ def lis_acquisition(*, catalog, db=None, refine_rate: bool = True, max_rate_star
         pos = order[np.searchsorted(catalog.ids[order], ids)]
         return catalog.unit_vectors_at(epoch_jyear, pos)
 
+    dbs: dict = {}
+
     def acquire(data: FrameData) -> Acquisition | None:
         frame = _need(data, "frame")
-        sol = solve_image(frame.pixels, data.sensor, exposure_s=data.exposure_s, db=db)
+        if db is None:  # the sensor's database, loaded once per acquire function
+            from ..extract.lis import sensor_fov_deg
+            from ..extract.patterns import pattern_database
+
+            fov = round(sensor_fov_deg(data.sensor), 6)
+            if fov not in dbs:
+                dbs[fov] = pattern_database(fov)
+            use = dbs[fov]
+        else:
+            use = db
+        sol = solve_image(frame.pixels, data.sensor, exposure_s=data.exposure_s, db=use)
         if not sol.solved:
             return None
         ident, sf = sol.ident, sol.field

@@ -61,7 +61,8 @@ def bench_rate(sensor, *, cells, frames: int, seed: int, max_stars: int = 30) ->
     """Rows (cell, frames, solved, sign right, rms err x/y/z, bound x/y/z, err/bound across,
     median ms) in deg/s."""
     from ...catalog.load import load_catalog
-    from ...extract.lis import solve_image
+    from ...extract.lis import sensor_fov_deg, solve_image
+    from ...extract.patterns import pattern_database
     from ...extract.rate import RateEstimate, rate_from_image, rolling_shutter_sign
     from ...sim.attitude import AngularMotion
     from ...sim.field import stars_in_field
@@ -70,6 +71,7 @@ def bench_rate(sensor, *, cells, frames: int, seed: int, max_stars: int = 30) ->
 
     catalog = load_catalog()
     order = np.argsort(catalog.ids)
+    db = pattern_database(sensor_fov_deg(sensor))
     rng = np.random.default_rng(seed)
     rows = []
     for label, w_deg in cells:
@@ -85,7 +87,7 @@ def bench_rate(sensor, *, cells, frames: int, seed: int, max_stars: int = 30) ->
                           sensor=sensor)
             frame = render(scene, sensor, rng=rng)
             t0 = time.perf_counter()
-            sol = solve_image(frame.pixels, sensor, exposure_s=EXPOSURE_S)
+            sol = solve_image(frame.pixels, sensor, exposure_s=EXPOSURE_S, db=db)
             det = sol.detections
             if not sol.solved or len(det) < 3:
                 continue
