@@ -27,13 +27,17 @@ def add_arguments(p) -> None:
                    help="rate directions in the sensor x-y plane, deg from +x towards +y (default 30)")
     p.add_argument("--frames", type=int, default=None, help="frames per condition (default 100)")
     p.add_argument("--seed", type=int, default=None, help="seed of everything (default 0)")
-    p.add_argument("--sensor", metavar="SENSOR.toml", help="sensor parameters (TOML)")
+    p.add_argument("--sensor", metavar="NAME|SENSOR.toml",
+                   help="a shipped sensor (paper, global-shutter, has2-100ke) or a TOML file")
     p.add_argument("--vary", action="append", default=[], metavar="NAME=V1,V2,...",
                    help="an extra axis over any sensor field (read_noise_e, full_well_e, "
                         "row_readout_us, ...), tracking field (gyro_noise_rad_s, "
                         "attitude_error_rad, ...) or max_tracked / window_px / guide_mag_max / "
                         "model_scale_error_ppm / frame_interval_ms; repeatable (a product); "
                         "results gain one column per axis")
+    p.add_argument("--motion", metavar="FILE",
+                   help="a maneuver file (as render --motion: CSV or TOML), added to every "
+                        "condition's rate; grid key `motion`")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--workers", type=int, default=None,
                    help="local worker processes (default: all cores; 1 runs in-process)")
@@ -99,11 +103,15 @@ def build_grid(args):
     if args.seed is not None:
         data["seed"] = args.seed
     if args.sensor:
-        from ..sim.sensor import Sensor
+        from ..sim.sensor import Sensor, sensor_path
 
-        Sensor.from_toml(args.sensor)  # validate, with the sensor file's messages
-        s = read_toml(args.sensor, kind="sensor")
+        path = sensor_path(args.sensor)
+        Sensor.from_toml(path)  # validate, with the sensor file's messages
+        s = read_toml(path, kind="sensor")
         data["sensor"] = {**data.get("sensor", {}), **s.get("sensor", s)}
+    if args.motion is not None:
+        data["motion"] = args.motion
+        data.pop("motion_text", None)
     for text in args.vary:
         name, values = _vary(text)
         data["vary"] = {**data.get("vary", {}), name: values}

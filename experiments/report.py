@@ -37,7 +37,8 @@ def write_table_md(table: int, rows: list[dict], spec: dict, path: Path) -> None
                      f"{_f(r['rate_mean'])} | {_f(r['rate_max'])} | {_f(r['rate_min'])} | "
                      f"{_f(r['time_100_frames_s'], 3)} |")
     lines += ["", "Δθ: star-pair angular-distance error, eq (15); γ: extraction rate "
-              "(extracted / guide stars with an open window); time: extraction only."]
+              "(extracted / guide stars in the field, up to the window budget); time: extraction "
+              "only."]
     write_text(path, "\n".join(lines) + "\n")
 
 
@@ -58,7 +59,23 @@ def _ours_vs_simple(rows) -> str:
             f"is {s / m:.1f}× mlfit's and {s / k:.1f}× streak's ({s:.1f}″ vs {m:.1f}″ and {k:.1f}″)")
 
 
-def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed) -> None:
+def _ablation(rows: list[dict], frames: int) -> list[str]:
+    L = ["## Ablation: each effect off, one at a time (Table 5 / simple / 3.1 °/s / 50 ms)", "",
+         f"The headline cell, {frames} frames, the same frames in every row; Δ against the "
+         "twin's first row (paper: 10.14″, 3σ 4.48″, γ 0.97, min 0.91). The last rows are "
+         "not effects but the leverage of two documented choices.", "",
+         "| effect switched off | how | Δθ mean (″) | Δ mean | Δθ 3σ (″) | Δ 3σ | γ mean | γ min |",
+         "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        L.append(f"| {r['label']} | {r['what'] or '—'} | {_f(r['err_mean_arcsec'])} | "
+                 f"{_f(r['d_err_mean_arcsec'])} | {_f(r['err_3sigma_arcsec'])} | "
+                 f"{_f(r['d_err_3sigma_arcsec'])} | {_f(r['rate_mean'], 3)} | "
+                 f"{_f(r['rate_min'], 3)} |")
+    return L + [""]
+
+
+def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed,
+                 ablation: list[dict] | None = None) -> None:
     L = ["# starsmear reproduction of Pan et al. (2022), Tables 2-7", "",
          f"{frames} frames per condition, seed {seed}. Every number below was measured in this "
          "run; the paper's values are from its Tables 2-7 (experiments/data/paper_tables.csv).", ""]
@@ -112,6 +129,24 @@ def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed) ->
           f"{', '.join(f'{100 * v:+.1f} %' for v in pst)}). The paper quotes these as "
           "'reductions of 30.5 … 78.4 %'; relative to the traditional error they are "
           f"{', '.join(f'{100 * v / (1 + v):.0f} %' for v in st)} here.", ""]
+    part = []
+    for prate, pexp, _, _ in cells:
+        gs = [r for r in group_rows if r["angular_rate_deg_s"] == prate
+              and r["method"] in ("simple", "traditional_partial")]
+        by = {r["method"]: r for r in gs if r["exposure_ms"] == pexp
+              or (pexp == 86.0 and r["exposure_ms"] == 86.5 and prate == 3.1)}
+        if len(by) == 2:
+            part.append((by["traditional_partial"], by["simple"]))
+    if part:
+        d_part = ", ".join(f"{100 * (p['err_mean_arcsec'] / q['err_mean_arcsec'] - 1):+.0f} %"
+                           for p, q in part)
+        g_part = ", ".join(f"{p['rate_mean']:.3f}" for p, _ in part)
+        L += ["   *The mechanism, measured*: our traditional method rejects a window whose streak "
+              "broke into several components, so the stars it keeps are the clean ones. "
+              "`traditional_partial` is the same method keeping the largest fragment (a partial "
+              "centroid): (partial − simple)/simple = "
+              f"{d_part} with γ {g_part} (paper's traditional: "
+              "γ 0.97, 0.94, 0.83, 0.89, 0.82, 0.71 and errors of 16-34″ at 2-3 °/s).", ""]
     ok_c = all(v >= 0 for v in rr) and all(v >= 0 for v in rmin)
     L += [f"3. **Higher and steadier extraction for simple** — "
           f"{'reproduced' if ok_c else 'not reproduced'}: mean-rate difference simple − traditional "
@@ -128,6 +163,8 @@ def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed) ->
         L += [f"5. **3 °/s, 50 ms: ≈10″ and 97 %** — ours: simple {s50['err_mean_arcsec']:.2f}″ and "
               f"{s50['rate_mean']:.3f}; traditional {t50['err_mean_arcsec']:.2f}″ and "
               f"{t50['rate_mean']:.3f} (paper 10.14″ / 0.97 and 18.09″ / 0.71).", ""]
+    if ablation:
+        L += _ablation(ablation, frames)
     # ---- extra methods
     cells = [c for m in METRICS for c in m.report]
     L += ["## All methods, including ours (not in tables.csv)", "",
@@ -138,15 +175,17 @@ def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed) ->
                  + " | ".join(" / ".join(_f(r.get(k), c.digits) for k in c.columns)
                               for c in cells) + " |")
     L += ["", "Δθ perfect calibration: the same detections scored through the exact camera model "
-          "(no plate-scale residual): what a flawless sensor would give. correct γ: centroid within "
+          "(equal to Δθ without a plate-scale residual). γ windows: extracted / windows opened "
+          "(γ itself counts every guide star in the field, up to the budget). correct γ: centroid within "
           "2 px of the truth; false γ: reported but farther (the paper's γ counts both).", ""]
     # ---- why we differ
     L += ["## Where our simulation differs from the paper, and why", "",
-          "- **The error floor.** A clean simulation scores every method at 1-5″ at 1 °/s (column "
-          "'perfect calibration' above); the paper's 8-11″ at 1 °/s is a floor set by its ground "
-          "test, not by centroiding. We model it as a plate-scale residual of the camera model, "
-          "calibrated once (Table 5 / simple / 50 ms); it adds the same systematic term to every "
-          "method and every cell, so it also flattens the paper's percentages between methods.",
+          "- **The error floor.** A clean simulation in space scores every method at 1-5″ at "
+          "1 °/s; the paper's 8-11″ at 1 °/s is its ground test: the sky seen through the air at "
+          "30° elevation is refracted anisotropically (≈1130 ppm along the vertical, ≈280 ppm "
+          "across at 60° zenith distance), which the tracker's catalog does not know, and a "
+          "13-window tracker has few stars to average it over (eq (15) ∝ 1/√N). The ablation "
+          "above measures each effect; nothing is a plate-scale knob any more.",
           "- **The traditional method's accuracy.** Ours loses fragmented streaks exactly as the "
           "paper says (γ falls from ≈1.0 at 1 °/s to ≈0.7 at 3 °/s, 86 ms) but the windows it "
           "keeps are the clean ones, so its error stays close to the template methods'. The paper's "
@@ -155,9 +194,10 @@ def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed) ->
           "(threshold, 4-connected components, exactly one, grey-weighted centroid) rather than "
           "tuning it towards the paper's numbers; the false/correct split above shows what it "
           "accepts.",
-          "- **The 3σ spread.** Ours is smaller: the calibrated residual is the same in every "
-          "frame, while a turntable test varies from frame to frame (vibration, seeing, pointing "
-          "through the atmosphere).",
+          "- **The 3σ spread** comes from the 13 stars of each frame: which stars the budget "
+          "takes changes as the field turns, and eq (15) of the refraction's distortion changes "
+          "with them; scintillation (Young's formula, 10-30 % flux rms in 50-86 ms for the "
+          "37 mm aperture) adds centroid noise and the frames where a faint star is lost.",
           "- **Extraction rate at short exposure for traditional.** Ours rises from 86 to 50 ms "
           "(shorter streaks fragment less); the paper's falls (0.89 → 0.71). We do not know why; "
           "a threshold tied to the exposure would do it.",
@@ -180,6 +220,10 @@ def write_report(path: Path, *, paper, ours, group_rows, grids, frames, seed) ->
              f"tracking overrides: {g0.tracking or 'none'}.")
     L.append(f"- Mean guide stars per frame: "
              f"{np.mean([r['guide_stars_mean'] for r in group_rows]):.1f}.")
-    L += ["", "See experiments/paper_common.toml for the reasons of each choice and the one "
-          "calibrated parameter.", ""]
+    if g0.atmosphere:
+        L.append(f"- Ground test: {g0.atmosphere}; window budget "
+                 f"{g0.tracking.get('max_windows', 0) or 'none'} "
+                 f"({g0.tracking.get('window_policy', 'brightest')}).")
+    L += ["", "See experiments/paper_common.toml for the reasons of each choice and the two "
+          "calibrated quantities (sim/sensor.py for the sensor's).", ""]
     write_text(path, "\n".join(L) + "\n")
