@@ -55,6 +55,17 @@ def add_arguments(p) -> None:
                    help="sequences of the loop section at 10 deg/s (default 50)")
     g.add_argument("--loop-frames", type=int, default=100, metavar="N",
                    help="frames per sequence (default 100)")
+    g = p.add_argument_group("section lis (lost in space vs rate, peers side by side)")
+    g.add_argument("--lis-pointings", type=int, default=None, metavar="N",
+                   help="random pointings per rate (default 1000, --quick 20)")
+    g.add_argument("--lis-rates", default="0,1,3,5,10", metavar="R1,...",
+                   help="rates (deg/s, random three-axis direction); default 0,1,3,5,10")
+    g.add_argument("--lis-peer-frames", type=int, default=None, metavar="N",
+                   help="of those, frames per rate given to each peer (default 100, quick 5)")
+    g.add_argument("--tetra3rs-python", default=None, metavar="PYTHON",
+                   help="the python of a virtual environment with tetra3rs (else not run)")
+    g.add_argument("--cedar-python", default=None, metavar="PYTHON",
+                   help="the python of a virtual environment with cedar-solve (else not run)")
 
 
 def _list(text: str, kind=float) -> tuple:
@@ -90,6 +101,10 @@ def run(args) -> int:
     for name, v in (("--rate-frames", args.rate_frames), ("--loop-sequences", args.loop_sequences),
                     ("--loop-frames", args.loop_frames)):
         validate.whole(name, v, minimum=1, maximum=validate.MAX_FRAMES)
+    for name in ("lis_pointings", "lis_peer_frames"):
+        if getattr(args, name) is not None:
+            validate.whole("--" + name.replace("_", "-"), getattr(args, name), minimum=1,
+                           maximum=validate.MAX_FRAMES)
     check_output(args.output)
     opts = BenchOptions(
         quick=args.quick, seed=args.seed, reproduce_frames=args.reproduce_frames,
@@ -100,7 +115,10 @@ def run(args) -> int:
         calibrate_windows=_list(args.calibrate_windows, int), calibrate_workers=args.calibrate_workers,
         dataset_frames=_list(args.dataset_frames, int), frames_repeats=args.frames_repeats,
         rate_frames=args.rate_frames, loop_sequences=args.loop_sequences,
-        loop_frames=args.loop_frames)
+        loop_frames=args.loop_frames,
+        lis_pointings=args.lis_pointings, lis_rates=_list(args.lis_rates),
+        lis_peer_frames=args.lis_peer_frames, tetra3rs_python=args.tetra3rs_python,
+        cedar_python=args.cedar_python)
     text = to_markdown(run_sections(sections, opts), opts)
     with atomic_write(args.output) as tmp:
         tmp.write_text(text)

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.stats import binom
+from scipy.special import bdtrc
 
 from ..sim.camera import project, unproject
 from ..sim.sensor import Sensor
@@ -100,25 +100,86 @@ class Identification:
     reason: str = ""
 
 
-def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray
+def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, *,
+                      xy: np.ndarray | None = None, cov_px: np.ndarray | None = None,
+                      sensor: Sensor | None = None, along: np.ndarray | None = None
                       ) -> tuple[np.ndarray, np.ndarray, float]:
-    """Weighted Wahba (SVD) and Shuster's covariance, scaled by the reduced chi^2 if > 1.
+    """Weighted attitude and its covariance from matched star vectors.
 
-    Returns the attitude (3, 3), its covariance (3, 3) rad^2 about the sensor
-    axes, and the rms residual (rad).
+    Weighted Wahba (SVD) with w_i = 1 / sigma_i^2 and Shuster's covariance; with the
+    pixel positions ``xy`` (n, 2), their covariances ``cov_px`` (n, 2, 2) and the camera
+    ``sensor``, then two Gauss-Newton steps on the pixel residuals weighted by those
+    covariances (a streak's centroid is less certain along it than across), the
+    covariance the inverse of their Fisher matrix (the rotation's pixel Jacobian is
+    :func:`extract.streakfield.streak_jacobian` with a unit time).  With the streaks'
+    unit directions ``along`` (n, 2), the residuals along and across them are scaled
+    separately: each component's covariance by its own reduced chi^2 when that exceeds
+    1 (a streak's position is less certain along it than any model of ours says), the
+    stars then more than 4 sigma off left out, and the fit repeated with those weights.  Otherwise the covariance is scaled by the
+    reduced chi^2 of the residuals when that exceeds 1.
+
+    Returns the attitude (3, 3), its covariance (3, 3) rad^2 about the sensor axes, and
+    the rms angular residual (rad).
     """
     w = 1.0 / np.square(sigma_rad)
     C = solve_wahba(body, ref, w)
-    pred = ref @ C.T
-    r = np.linalg.norm(np.cross(body, pred), axis=1)
-    F = np.einsum("n,nij->ij", w, np.eye(3)[None] - np.einsum("ni,nj->nij", body, body))
-    try:
-        P = np.linalg.inv(F)
-    except np.linalg.LinAlgError:
-        P = np.full((3, 3), np.nan)
     dof = max(1, 2 * len(body) - 3)
-    chi2 = float(np.sum(w * r * r)) / dof
-    return C, P * max(1.0, chi2), float(np.sqrt(np.mean(r * r)))
+    if cov_px is not None and xy is not None and sensor is not None and len(body) >= 3:
+        from scipy.spatial.transform import Rotation
+
+        from .streakfield import streak_jacobian
+
+        R0 = np.array(cov_px, dtype=float)
+        R = R0.copy()
+        use = np.ones(len(body), bool)
+        for it in range(4 if along is not None else 2):
+            Rinv = np.linalg.inv(R) * use[:, None, None]     # outliers (below) weigh nothing
+            px, py = project(sensor, ref @ C.T)
+            r = xy - np.stack([px, py], axis=1)
+            J = streak_jacobian(sensor, px, py, 1.0)              # px per rad of rotation
+            JR = np.einsum("nki,nkl->nil", J, Rinv)              # J^T R^-1 (n, 3, 2)
+            F = np.einsum("nil,nlj->ij", JR, J)
+            g = np.einsum("nil,nl->i", JR, r)
+            d = np.linalg.solve(F, g)
+            C = Rotation.from_rotvec(-d).as_matrix() @ C
+            if along is not None and it >= 1 and len(body) >= 6:
+                # the residuals' own scale along and across the streaks
+                px, py = project(sensor, ref @ C.T)
+                r = xy - np.stack([px, py], axis=1)
+                u = np.asarray(along, float)
+                v = np.stack([-u[:, 1], u[:, 0]], axis=1)
+                ra, rc = np.sum(r * u, axis=1), np.sum(r * v, axis=1)
+                va = np.einsum("ni,nij,nj->n", u, R0, u)
+                vc = np.einsum("ni,nij,nj->n", v, R0, v)
+                k = max(1.5, float(use.sum()) - 1.5)
+                ka = max(1.0, float(np.sum((ra * ra / va)[use])) / k)
+                kc = max(1.0, float(np.sum((rc * rc / vc)[use])) / k)
+                R = R0 + (ka - 1) * va[:, None, None] * np.einsum("ni,nj->nij", u, u) \
+                    + (kc - 1) * vc[:, None, None] * np.einsum("ni,nj->nij", v, v)
+                # a star 4 sigma off its catalog position (a blend, a cosmic-ray hit on it,
+                # a near neighbour matched instead) leaves the fit
+                d2 = ra * ra / (ka * va) + rc * rc / (kc * vc)
+                if it == 1:
+                    use = d2 <= 16.0
+                    if use.sum() < max(6, len(body) // 2):
+                        use = np.ones(len(body), bool)
+        px, py = project(sensor, ref @ C.T)
+        r = xy - np.stack([px, py], axis=1)
+        J = streak_jacobian(sensor, px, py, 1.0)
+        Rinv = np.linalg.inv(R) * use[:, None, None]
+        F = np.einsum("nki,nkl,nlj->ij", J, Rinv, J)
+        chi2 = float(np.einsum("ni,nij,nj->", r, Rinv, r)) / max(1, 2 * int(use.sum()) - 3)
+        P = np.linalg.inv(F)
+    else:
+        F = np.einsum("n,nij->ij", w, np.eye(3)[None] - np.einsum("ni,nj->nij", body, body))
+        try:
+            P = np.linalg.inv(F)
+        except np.linalg.LinAlgError:
+            P = np.full((3, 3), np.nan)
+        res = np.linalg.norm(np.cross(body, ref @ C.T), axis=1)
+        chi2 = float(np.sum(w * res * res)) / dof
+    res = np.linalg.norm(np.cross(body, ref @ C.T), axis=1)
+    return C, P * max(1.0, chi2), float(np.sqrt(np.mean(res * res)))
 
 
 def _image_patterns(n: int):
@@ -144,13 +205,14 @@ def _verify(C: np.ndarray, db: PatternDatabase, sensor: Sensor, tree: cKDTree, n
     jj, first = np.unique(j[hit], return_index=True)
     m = len(jj)
     q = min(1.0, n_det * math.pi * match_px ** 2 / (sensor.width_px * sensor.height_px))
-    tail = float(binom.sf(m - 1, len(vi), q)) if m > 0 else 1.0
+    tail = float(bdtrc(m - 1, len(vi), q)) if m > 0 else 1.0    # P(X >= m), X ~ B(n, q)
     return j[hit][first], vi[hit][first], tail, len(vi)
 
 
 def identify(x: np.ndarray, y: np.ndarray, brightness: np.ndarray, sigma_px: np.ndarray,
              sensor: Sensor, db: PatternDatabase, *, config: IdentifyConfig | None = None,
-             catalog_u=None) -> Identification:
+             catalog_u=None, cov_px: np.ndarray | None = None,
+             along: np.ndarray | None = None) -> Identification:
     """Identify the stars of one image (see the module docstring).
 
     Parameters
@@ -161,6 +223,11 @@ def identify(x: np.ndarray, y: np.ndarray, brightness: np.ndarray, sigma_px: np.
         Any measure that orders them by brightness (flux).
     sigma_px : (n,) array
         Their centroid sigma (px): the weights of the attitude.
+    cov_px : (n, 2, 2) array, optional
+        Their centroid covariance (px^2), for the attitude's final weighted fit and its
+        covariance (:func:`weighted_attitude`).
+    along : (n, 2) array, optional
+        Their streaks' unit directions (:func:`weighted_attitude`).
     sensor : Sensor
         The camera model.
     db : PatternDatabase
@@ -223,7 +290,7 @@ def identify(x: np.ndarray, y: np.ndarray, brightness: np.ndarray, sigma_px: np.
                 det = np.concatenate([top[q], dj])
                 ids = np.concatenate([pat_ids, db.verify_ids[vi]])
                 return _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius,
-                               p, trials, catalog_u)
+                               p, trials, catalog_u, np.stack([x, y], axis=1), cov_px, along)
             if trials >= cfg.max_candidates or time.perf_counter() - t0 > t_lim:
                 return Identification(solved=False, p_false=best_p, n_candidates=trials,
                                       reason=f"no verified match in {trials} candidates")
@@ -249,7 +316,7 @@ def _plate_scale(C, body, ref, sensor) -> tuple[float, float]:
 
 
 def _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius, p, trials,
-            catalog_u) -> Identification:
+            catalog_u, xy, cov_px, along) -> Identification:
     """Weighted attitude of the matched stars; all detections matched again, twice."""
     pix = 1.0 / sensor.focal_length_px
     sig = np.asarray(sigma_px, float) * pix
@@ -264,14 +331,16 @@ def _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius, p, t
 
     P = np.full((3, 3), np.nan)
     rms = math.nan
-    for _ in range(3):
+    for _ in range(2):
         C, P, rms = weighted_attitude(b_all[det], ref_of(ids), sig[det])
         dj, vi, _, _ = _verify(C, db, sensor, tree, n, cfg.match_px, radius,
                                np.zeros(0, np.int64))
         if len(dj) < 4:
             break
         det, ids = dj, db.verify_ids[vi]
-    C, P, rms = weighted_attitude(b_all[det], ref_of(ids), sig[det])
+    C, P, rms = weighted_attitude(b_all[det], ref_of(ids), sig[det], xy=xy[det],
+                                  cov_px=None if cov_px is None else cov_px[det], sensor=sensor,
+                                  along=None if along is None else along[det])
     scale, s_sig = _plate_scale(C, b_all[det], ref_of(ids), sensor)
     if abs(scale - 1.0) > max(5.0 * s_sig, cfg.max_scale_error):
         return Identification(solved=False, p_false=p, n_candidates=trials,

@@ -32,10 +32,10 @@ from .detections import empty_detections
 from .fullframe import FullFrameConfig, detect_streaks
 from .identify import Identification, IdentifyConfig, identify
 from .patterns import PatternDatabase, pattern_database
-from .streakfield import StreakField, estimate_streak_field, find_blobs
+from .streakfield import StreakField, estimate_streak_field, find_blobs, refine_along
 
 __all__ = ["LisSolution", "solve_image", "sensor_fov_deg", "detection_sigma_px",
-           "catalog_positions"]
+           "catalog_positions", "detection_cov_px", "dither_if_quantised"]
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -101,9 +101,52 @@ def catalog_positions(epoch: str | None, catalog=None):
     return u_of
 
 
+def detection_cov_px(det: np.ndarray, sensor: Sensor, sf: StreakField, blur: np.ndarray,
+                     sigma_px: np.ndarray, *, refined: np.ndarray | None = None) -> np.ndarray:
+    """Centroid covariances (n, 2, 2) px^2: ``sigma_px`` across the local streak, and along
+    it that plus the template mismatch.
+
+    The detector matches every star with the one streak of the principal point; where
+    the field's own streak b(p) differs from it (a boresight rate), the correlation of
+    two segments of different length has a flat top |b(p) - b_0| long, and the peak
+    lies anywhere on it: a uniform error of that width, variance |b(p) - b_0|^2 / 12,
+    along the streak; a star ``refined`` along its own streak has no such term.
+    """
+    n = len(det)
+    s2 = np.square(sigma_px)
+    if n == 0 or sf.n_used == 0:
+        return s2[:, None, None] * np.eye(2)[None]
+    b = sf.streak_at(sensor, det["x"], det["y"])
+    Lb = np.linalg.norm(b, axis=1)
+    u = np.where(Lb[:, None] > 1e-9, b / np.maximum(Lb, 1e-9)[:, None], np.array([1.0, 0.0]))
+    mis2 = np.sum(np.square(b - blur[None]), axis=1) / 12.0
+    if refined is not None:
+        mis2 = np.where(refined, 0.0, mis2)
+    return (s2[:, None, None] * np.eye(2)[None]
+            + mis2[:, None, None] * np.einsum("ni,nj->nij", u, u))
+
+
+def dither_if_quantised(image: np.ndarray) -> np.ndarray:
+    """The image as uint16 or float32 (what the compiled kernels read); an integer image
+    whose sky noise is below one grey level (most of its sky on one level, a MAD of 0,
+    e.g. an 8-bit PNG of a faint sky) gets a uniform dither of +-0.5 level (fixed seed,
+    variance + 1/12), so that the robust noise estimates see the noise it has."""
+    img = np.asarray(image)
+    sub = img[::8, ::8].astype(np.float64)
+    integer = img.dtype.kind in "iu" or bool(np.all(sub == np.round(sub)))
+    if integer and sub.size:
+        med = np.median(sub)
+        if np.median(np.abs(sub - med)) == 0:
+            rng = np.random.default_rng(0)
+            return (img.astype(np.float32)
+                    + rng.uniform(-0.5, 0.5, img.shape).astype(np.float32))
+    return img if img.dtype == np.uint16 else img.astype(np.float32)
+
+
 def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
                 db: PatternDatabase | None = None, config: IdentifyConfig | None = None,
-                detector: FullFrameConfig | None = None, catalog_u=None) -> LisSolution:
+                detector: FullFrameConfig | None = None, catalog_u=None,
+                refine: bool = True) -> LisSolution:
     """Lost-in-space solution of one frame (see the module docstring).
 
     Parameters
@@ -120,10 +163,14 @@ def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
     config, detector : the identification's and the detector's parameters
     catalog_u : callable, optional
         ``ids -> (k, 3)`` catalog unit vectors at the image's epoch.
+    refine : bool
+        Move each centroid along its own streak to its matched filter's peak
+        (:func:`extract.streakfield.refine_along`).
     """
     t0 = time.perf_counter()
     if db is None:
         db = pattern_database(sensor_fov_deg(sensor))
+    image = dither_if_quantised(np.asarray(image))
     blobs, _, _ = find_blobs(image)
     sf = estimate_streak_field(image, sensor, exposure_s, blobs=blobs)
     blur = sf.boresight_px
@@ -135,8 +182,20 @@ def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
     t1 = time.perf_counter()
     L = float(math.hypot(*blur))
     sig = detection_sigma_px(det, sensor, L)
+    if refine and len(det):
+        det = det.copy()
+        det["x"], det["y"], moved = refine_along(img, det["x"], det["y"], det["bkg"], sensor, sf)
+    else:
+        moved = np.zeros(len(det), bool)
+    cov = detection_cov_px(det, sensor, sf, blur, sig, refined=moved)
+    along = None
+    if sf.n_used and len(det):
+        b = sf.streak_at(sensor, det["x"], det["y"])
+        Lb = np.linalg.norm(b, axis=1)
+        if np.median(Lb) >= 2.0:          # streaks, not round spots: a direction per star
+            along = b / np.maximum(Lb, 1e-9)[:, None]
     ident = identify(det["x"], det["y"], det["flux"], sig, sensor, db, config=config,
-                     catalog_u=catalog_u)
+                     catalog_u=catalog_u, cov_px=cov, along=along)
     t2 = time.perf_counter()
     return LisSolution(field=sf, detections=det, sigma_px=sig, ident=ident, t_solve_s=t2 - t0,
                        t_detect_s=t1 - t0)

@@ -66,27 +66,23 @@ def local_brightest(u: np.ndarray, vmag: np.ndarray, radius_rad: float, k: int) 
     order of increasing V.
     """
     order = np.lexsort((np.arange(len(vmag)), vmag))
-    tree = cKDTree(u[order])
-    keep = np.zeros(len(order), bool)
-    chord = _chord(radius_rad)
-    # in chunks: every star's neighbours within the cone, counted when brighter (earlier)
-    for a in range(0, len(order), 4096):
-        b = min(len(order), a + 4096)
-        nb = tree.query_ball_point(u[order[a:b]], chord)
-        for i, lst in enumerate(nb):
-            n_brighter = sum(1 for j in lst if j < a + i)
-            keep[a + i] = n_brighter < k
-    return order[keep]
+    # every pair within the cone once (i < j in brightness order): j has i brighter
+    pairs = cKDTree(u[order]).query_pairs(_chord(radius_rad), output_type="ndarray")
+    brighter = np.bincount(pairs.max(axis=1), minlength=len(order)) if len(pairs) else \
+        np.zeros(len(order), np.int64)
+    return order[brighter < k]
 
 
 def _separations(u: np.ndarray, quads: np.ndarray) -> np.ndarray:
     """The six separations (rad) of each pattern (m, 4) of unit vectors ``u``, sorted (m, 6)."""
     pairs = ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
-    d = np.empty((len(quads), 6))
+    D = np.arccos(np.clip(u @ u.T, -1.0, 1.0))          # every pair of the stars once
+    q = np.asarray(quads, dtype=np.intp)
+    d = np.empty((len(q), 6))
     for c, (i, j) in enumerate(pairs):
-        dots = np.einsum("ij,ij->i", u[quads[:, i]], u[quads[:, j]])
-        d[:, c] = np.arccos(np.clip(dots, -1.0, 1.0))
-    return np.sort(d, axis=1)
+        d[:, c] = D[q[:, i], q[:, j]]
+    d.sort(axis=1)
+    return d
 
 
 def _quads(u: np.ndarray, max_sep_rad: float) -> np.ndarray:
@@ -162,7 +158,7 @@ class PatternDatabase:
         c6 = np.minimum((self.seps[:, 5] / cw).astype(np.int64), nb - 1)
         c5 = np.minimum((self.seps[:, 4] / cw).astype(np.int64), nb - 1)
         cell = c6 * nb + c5
-        order = np.argsort(cell, kind="stable")
+        order = np.argsort(cell)
         starts = np.searchsorted(cell[order], np.arange(nb * nb + 1))
         for name, val in (("_nb", nb), ("_cell", cw), ("_order", order), ("_starts", starts),
                           ("_vtree", cKDTree(self.verify_u))):
@@ -211,10 +207,10 @@ def build_pattern_database(catalog: StarTable, fov_deg: float, *, pattern_stars:
     u_all = catalog.unit_vectors_at(epoch, good)
     v_all = catalog.vmag[good]
     fov = math.radians(fov_deg)
-    # the candidate pool: about 8x the pattern stars' density of the brightest (V), enough
+    # the candidate pool: about 4x the verification stars' density of the brightest (V), enough
     # for the local-brightest rule, and no more (its cost grows with the pool's density)
     cone = (1.0 - math.cos(fov / 2.0)) / 2.0
-    n_pool = min(len(good), int(8 * max(pattern_stars, verify_stars) / cone))
+    n_pool = min(len(good), int(4 * max(pattern_stars, verify_stars) / cone))
     pool = np.argsort(v_all, kind="stable")[:n_pool]
     ps = pool[local_brightest(u_all[pool], v_all[pool], fov / 2.0, pattern_stars)]
     vs = pool[local_brightest(u_all[pool], v_all[pool], fov / 2.0, verify_stars)]
@@ -285,10 +281,10 @@ def pattern_database(fov_deg: float, *, catalog: StarTable | None = None,
     epoch = params.pop("epoch", DEFAULT_EPOCH)
     p = (params.get("pattern_stars", 10), params.get("verify_stars", 60),
          params.get("max_vmag", 9.0))
-    key = (id(catalog), fov_deg, p, epoch)
+    path = _cache_path(catalog, fov_deg, p, epoch)     # keyed by the catalog's content
+    key = (str(path), use_cache)
     if key in _MEMO:
         return _MEMO[key]
-    path = _cache_path(catalog, fov_deg, p, epoch)
     db = None
     if use_cache and path.exists():
         try:

@@ -12,8 +12,8 @@ from the principal point turned by 90 deg (a boresight rotation turns the
 stars about the principal point).
 
 :func:`estimate_streak_field` measures the bright blobs of a frame
-(threshold of a 3 x 3 box-smoothed copy at ``k_mask`` sigma over the
-background, 8-connected components with a peak above ``k_peak`` sigma, grey
+(threshold of a 3 x 3 box-smoothed copy of the 2 x 2-binned frame at ``k_mask``
+sigma over the background, 8-connected components with a peak above ``k_peak`` sigma, grey
 second moments of the background-subtracted pixels: for a straight streak
 of length L over a spot of variance s^2 the variance along it is
 L^2 / 12 + s^2 and across it s^2, so L = sqrt(12 (lambda_1 - lambda_2)) and
@@ -40,12 +40,14 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..sim.camera import unproject
+from ..sim.camera import project, unproject
+from ..sim.psf import trail_density
 from ..sim.sensor import Sensor
 from .fullframe import _background
 from .tracking import streak_vectors_px
 
-__all__ = ["StreakField", "Blobs", "find_blobs", "estimate_streak_field", "streak_jacobian"]
+__all__ = ["StreakField", "Blobs", "find_blobs", "estimate_streak_field", "streak_jacobian",
+           "refine_along"]
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -103,7 +105,7 @@ class StreakField:
 
 
 def find_blobs(image: np.ndarray, *, k_mask: float = 2.5, k_peak: float = 8.0,
-               min_area_px: int = 5, max_blobs: int = 400) -> tuple[Blobs, float, float]:
+               min_area_px: int = 3, max_blobs: int = 400) -> tuple[Blobs, float, float]:
     """The bright blobs of a frame and its background level and noise (DN).
 
     Parameters
@@ -112,16 +114,21 @@ def find_blobs(image: np.ndarray, *, k_mask: float = 2.5, k_peak: float = 8.0,
     k_mask, k_peak : float
         Mask and peak thresholds in sigmas of the 3 x 3-smoothed frame.
     min_area_px : int
-        Smallest component (px of the mask).
+        Smallest component (binned px of the mask).
     max_blobs : int
         The brightest (by flux) kept.
     """
     img = np.asarray(image)
     f = np.ascontiguousarray(img, dtype=np.uint16 if img.dtype == np.uint16 else np.float32)
     _, sigma, level = _background(f, 0)
-    g = f.astype(np.float32) - np.float32(level)
+    # on the 2 x 2-binned frame (its mean): a quarter of the pixels to label and sum;
+    # the binned pixel's own 1/12 px^2 adds to both axes' variance alike, so the length
+    # sqrt(12 (lambda_1 - lambda_2)) is unbiased by it
+    H2, W2 = f.shape[0] // 2, f.shape[1] // 2
+    g = cv2.resize(f[:2 * H2, :2 * W2].astype(np.float32), (W2, H2),
+                   interpolation=cv2.INTER_AREA) - np.float32(level)
     sm = cv2.blur(g, (3, 3))
-    s_sm = sigma / 3.0
+    s_sm = sigma / 6.0
     mask = (sm > k_mask * s_sm).astype(np.uint8)
     # (OpenCV's statistics pass costs 8x its labelling here: the sums below are ours)
     n, lab = cv2.connectedComponents(mask, connectivity=8)
@@ -153,39 +160,46 @@ def find_blobs(image: np.ndarray, *, k_mask: float = 2.5, k_peak: float = 8.0,
     idx = idx[np.argsort(-S[idx], kind="stable")][:max_blobs]
     s = S[idx]
     mx, my = Sx[idx] / s, Sy[idx] / s
-    cxx = Sxx[idx] / s - mx * mx
-    cxy = Sxy[idx] / s - mx * my
-    cyy = Syy[idx] / s - my * my
+    cxx = (Sxx[idx] / s - mx * mx) * 4.0          # binned px^2 -> px^2
+    cxy = (Sxy[idx] / s - mx * my) * 4.0
+    cyy = (Syy[idx] / s - my * my) * 4.0
+    mx, my = 2.0 * mx + 0.5, 2.0 * my + 0.5       # binned pixel I spans pixels 2I, 2I + 1
     tr, det = cxx + cyy, cxx * cyy - cxy * cxy
     disc = np.sqrt(np.clip(tr * tr / 4 - det, 0.0, None))
     l1, l2 = tr / 2 + disc, np.clip(tr / 2 - disc, 0.0, None)
     ang = 0.5 * np.arctan2(2 * cxy, cxx - cyy)
     axis = np.stack([np.cos(ang), np.sin(ang)], axis=1)
     length = np.sqrt(np.clip(12.0 * (l1 - l2), 0.0, None))
-    return Blobs(x=mx, y=my, flux=s, peak_snr=peak[idx] / s_sm, axis=axis, length_px=length,
+    return Blobs(x=mx, y=my, flux=4.0 * s, peak_snr=peak[idx] / s_sm, axis=axis, length_px=length,
                  var_minor=l2, area=area[idx].astype(np.int64)), level, sigma
 
 
 def streak_jacobian(sensor: Sensor, x, y, exposure_s: float) -> np.ndarray:
-    """d(streak vector)/d(omega) (n, 2, 3) px per rad/s at pixels (x, y), from the one model.
+    """d(streak vector)/d(omega) (n, 2, 3) px per rad/s at pixels (x, y).
 
-    Central differences of :func:`extract.tracking.streak_vectors_px` at +-1e-3 rad/s per
-    axis (the model is odd in omega, so the difference is its first-order term).
+    The first-order term of :func:`extract.tracking.streak_vectors_px`: over the
+    exposure T a rate omega turns a direction s by ds = -(omega T) x s (the CONTRACT's
+    kinematics), and the camera model (:func:`sim.camera.project`, with its
+    distortion) maps that to pixels; the derivative is taken by central differences of
+    the projection at +-1e-6 rad per axis (tests/test_solve.py checks it against
+    ``streak_vectors_px``).
     """
     s = unproject(sensor, np.atleast_1d(x), np.atleast_1d(y))
-    d = 1e-3
+    d = 1e-6
     J = np.empty((len(s), 2, 3))
     for k in range(3):
-        w = np.zeros(3)
-        w[k] = d
-        bp = streak_vectors_px(sensor, np.eye(3), s, w, exposure_s)
-        bm = streak_vectors_px(sensor, np.eye(3), s, -w, exposure_s)
-        J[:, :, k] = (bp - bm) / (2 * d)
+        e = np.zeros(3)
+        e[k] = d
+        ds = -np.cross(e, s)
+        xp, yp = project(sensor, s + ds)
+        xm, ym = project(sensor, s - ds)
+        J[:, 0, k] = (xp - xm) / (2 * d) * exposure_s
+        J[:, 1, k] = (yp - ym) / (2 * d) * exposure_s
     return J
 
 
 def _fit(J: np.ndarray, m: np.ndarray, wt: np.ndarray, w0: np.ndarray, outlier_px: float,
-         iters: int = 8) -> tuple[np.ndarray, np.ndarray, float]:
+         iters: int = 6) -> tuple[np.ndarray, np.ndarray, float]:
     """IRLS of m_i = +-J_i omega from ``w0``; returns omega, kept mask, weighted cost."""
     w = w0.copy()
     keep = np.ones(len(m), bool)
@@ -201,10 +215,10 @@ def _fit(J: np.ndarray, m: np.ndarray, wt: np.ndarray, w0: np.ndarray, outlier_p
         A = (J[keep] * np.sqrt(wt[keep])[:, None, None]).reshape(-1, 3)
         b = (y[keep] * np.sqrt(wt[keep])[:, None]).reshape(-1)
         w_new, *_ = np.linalg.lstsq(A, b, rcond=None)
-        if np.allclose(w_new, w, atol=1e-9, rtol=1e-6):
-            w = w_new
-            break
+        done = float(np.max(np.abs(w_new - w))) < 1e-7
         w = w_new
+        if done:
+            break
     pred = np.einsum("nij,j->ni", J, w)
     r = np.minimum(np.linalg.norm(m - pred, axis=1), np.linalg.norm(m + pred, axis=1))
     cost = float(np.sum(wt * np.minimum(r, outlier_px) ** 2) / np.sum(wt))
@@ -213,7 +227,7 @@ def _fit(J: np.ndarray, m: np.ndarray, wt: np.ndarray, w0: np.ndarray, outlier_p
 
 def estimate_streak_field(image: np.ndarray, sensor: Sensor, exposure_s: float, *,
                           blobs: Blobs | None = None, outlier_px: float = 3.0,
-                          max_fit_blobs: int = 60) -> StreakField:
+                          max_fit_blobs: int = 60, min_width_frac: float = 0.4) -> StreakField:
     """Estimate the body rate (up to sign) that smeared ``image`` (see the module docstring).
 
     Parameters
@@ -229,6 +243,9 @@ def estimate_streak_field(image: np.ndarray, sensor: Sensor, exposure_s: float, 
         Blobs whose streak vector disagrees with the fit by more are dropped.
     max_fit_blobs : int
         The brightest blobs that enter the fit.
+    min_width_frac : float
+        Blobs whose minor-axis variance is below this fraction of the spot's
+        (sigma^2 + 1/12) are not stars (hot pixels, cosmic-ray tracks) and do not enter.
     """
     if blobs is None:
         blobs, _, _ = find_blobs(image)
@@ -239,11 +256,19 @@ def estimate_streak_field(image: np.ndarray, sensor: Sensor, exposure_s: float, 
                        rms_px=math.nan)
     if nb < 3:
         return zero
-    b = Blobs(**{k: getattr(blobs, k)[:max_fit_blobs] for k in blobs.__dataclass_fields__})
+    # a star is at least as wide as the optics' spot: narrower blobs are hot pixels and
+    # cosmic-ray tracks (a single pixel, a one-pixel line), whatever their length
+    s2 = sensor.psf_sigma_px ** 2 + 1.0 / 12.0
+    wide = np.flatnonzero(blobs.var_minor >= min_width_frac * s2)[:max_fit_blobs]
+    b = Blobs(**{k: getattr(blobs, k)[wide] for k in blobs.__dataclass_fields__})
+    if len(b) < 3:
+        return zero
     m = b.axis * b.length_px[:, None]
-    # weights: a blob's moments are noisier the fainter it is; saturating the weight
-    # at SNR 50 keeps a few very bright (possibly saturated, blended) stars from ruling
-    wt = np.clip(b.peak_snr, 0.0, 50.0) ** 2
+    # weights: a blob's moments are noisier the fainter it is; saturating the weight at
+    # a peak SNR of 15 (above it the moments' error is the model's, not the noise's) keeps
+    # a few very bright blobs -- saturated or blended stars, cosmic-ray tracks -- from
+    # ruling the fit and the choice between its starts
+    wt = np.clip(b.peak_snr, 0.0, 15.0) ** 2
     J = streak_jacobian(sensor, b.x, b.y, T)
     # starts: the mean axis tensor (a cross-boresight rate), and pure boresight
     # rotations of either sense at the median ratio of length to radius
@@ -256,8 +281,8 @@ def estimate_streak_field(image: np.ndarray, sensor: Sensor, exposure_s: float, 
     far = r > 0.2 * min(sensor.width_px, sensor.height_px)
     if far.sum() >= 3:
         wz = float(np.median(b.length_px[far] / r[far])) / T
-        starts += [np.array([0.0, 0.0, wz]), np.array([0.0, 0.0, -wz]),
-                   starts[0] + [0.0, 0.0, wz], starts[0] - [0.0, 0.0, wz]]
+        starts += [np.array([0.0, 0.0, wz]), starts[0] + [0.0, 0.0, wz],
+                   starts[0] - [0.0, 0.0, wz]]
     best = None
     for w0 in starts:
         w, keep, cost = _fit(J, m, wt, w0, outlier_px)
@@ -282,3 +307,71 @@ def estimate_streak_field(image: np.ndarray, sensor: Sensor, exposure_s: float, 
     rms = float(np.sqrt(np.mean(np.sum(res[k] ** 2, axis=1))))
     return StreakField(omega_rad_s=w, cov_rad2_s2=cov, exposure_s=T, boresight_px=bore,
                        n_blobs=nb, n_used=int(k.sum()), rms_px=rms)
+
+
+def refine_along(image: np.ndarray, x: np.ndarray, y: np.ndarray, bkg: np.ndarray,
+                 sensor: Sensor, field: StreakField, *, min_length_px: float = 3.0,
+                 search_px: float = 3.0, step_px: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """Centroids moved along their own streak to the peak of its matched filter.
+
+    The full-frame detector matches every star with one streak (the principal
+    point's); where the field's streak b(p) is longer or shorter, its response has a
+    flat top and the peak may lie anywhere on it.  Here each star's profile along its
+    own b(p) (bilinear samples every ``step_px``, summed across with the spot's
+    Gaussian weights, less the background ``bkg``) is correlated with the along-track
+    factor of the same streak (:func:`sim.psf.trail_density` on the line) over shifts
+    of +-``search_px``; the peak, refined by a parabola, moves the centroid.  Stars
+    with a streak shorter than ``min_length_px``, or whose peak is at the end of the
+    search, are left as they were.
+
+    Returns the new x, y and a mask of the stars moved.
+    """
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    n = len(x)
+    moved = np.zeros(n, bool)
+    if n == 0 or field.n_used == 0:
+        return x.copy(), y.copy(), moved
+    b = field.streak_at(sensor, x, y)
+    L = np.hypot(b[:, 0], b[:, 1])
+    use = np.flatnonzero(L >= min_length_px)
+    if not len(use):
+        return x.copy(), y.copy(), moved
+    b, L = b[use], L[use]
+    u = b / L[:, None]
+    v = np.stack([-u[:, 1], u[:, 0]], axis=1)
+    s = math.sqrt(sensor.psf_sigma_px ** 2 + 1.0 / 12.0)
+    half = float(L.max()) / 2 + 3 * s + search_px
+    t = np.arange(-half, half + 1e-9, step_px)
+    c = np.arange(-2.0, 2.5, 1.0)
+    wc = np.exp(-c * c / (2 * s * s))
+    X = x[use, None, None] + t[None, :, None] * u[:, None, None, 0] + c[None, None, :] * v[:, None, None, 0]
+    Y = y[use, None, None] + t[None, :, None] * u[:, None, None, 1] + c[None, None, :] * v[:, None, None, 1]
+    img = np.asarray(image, np.float32)
+    m = len(use)
+    S = cv2.remap(img, X.reshape(m * len(t), len(c)).astype(np.float32),
+                  Y.reshape(m * len(t), len(c)).astype(np.float32), cv2.INTER_LINEAR,
+                  borderMode=cv2.BORDER_REPLICATE).reshape(m, len(t), len(c))
+    P = (S - np.asarray(bkg, np.float32)[use, None, None]) @ wc             # (m, nt)
+    taus = np.arange(-search_px, search_px + 1e-9, step_px)
+    nt, ntau = len(t), len(taus)
+    # t_j - tau_k lies on one lattice (both step_px apart): the template once per offset
+    q = np.arange(-(ntau - 1), nt)
+    dq = t[0] - taus[-1] + (q + ntau - 1) * step_px
+    A = trail_density(dq[None, :] * u[:, None, 0], dq[None, :] * u[:, None, 1], b[:, None, :], s)
+    K = A[:, np.arange(nt)[None, :] + (ntau - 1) - np.arange(ntau)[:, None]]   # (m, ntau, nt)
+    Cr = np.einsum("mkt,mt->mk", K, P)
+    k = np.argmax(Cr, axis=1)
+    inner = (k > 0) & (k < len(taus) - 1)
+    r = np.arange(m)
+    km = np.clip(k, 1, len(taus) - 2)
+    c0, c1, c2 = Cr[r, km - 1], Cr[r, km], Cr[r, km + 1]
+    den = c0 - 2 * c1 + c2
+    frac = np.where(den < 0, 0.5 * (c0 - c2) / np.where(den < 0, den, -1.0), 0.0)
+    tau = taus[km] + np.clip(frac, -0.5, 0.5) * step_px
+    ok = inner & (Cr[r, km] > 0)
+    xn, yn = x.copy(), y.copy()
+    xn[use[ok]] += tau[ok] * u[ok, 0]
+    yn[use[ok]] += tau[ok] * u[ok, 1]
+    moved[use[ok]] = True
+    return xn, yn, moved

@@ -13,7 +13,8 @@ field           type                     filled by
 ``plan``        TrackingWindows          ``track``
 ``windows``     :class:`Windows`         ``render_windows`` / ``cut_windows``
 ``extractions`` (:class:`Extraction`,)   ``extract``
-``scores``      (FrameScore,)            ``score``
+``scores``      (FrameScore,)            ``score`` (``score_lis``: LisScore)
+``solution``    extract.lis.LisSolution  ``lost_in_space``
 ``prior``       loop.TrackState          the tracking loop (the previous frame's)
 ``estimate``    loop.TrackState          ``attitude`` (None: tracking failed)
 ==============  =======================  =====================================
@@ -133,6 +134,7 @@ class FrameData:
     windows: Windows | None = None
     extractions: tuple[Extraction, ...] = ()
     scores: tuple = ()
+    solution: object | None = None
     prior: object | None = None
     estimate: object | None = None
 

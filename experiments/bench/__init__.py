@@ -38,7 +38,10 @@ Sections (the default list is :data:`DEFAULT_SECTIONS`; ``sweep``, ``dataset``, 
 ``rate`` (opt-in)
     the body rate from one frame against its Cramér-Rao bound (:mod:`.rate`);
 ``loop`` (opt-in)
-    the tracking loop with a gyro, without one, and with a failing gyro (:mod:`.rate`).
+    the tracking loop with a gyro, without one, and with a failing gyro (:mod:`.rate`);
+``lis`` (opt-in, minutes)
+    lost in space from one frame vs rate, with tetra3rs and cedar-solve side by side in
+    their own environments (:mod:`.lis`).
 
 GalSim and SEP are bench-only dependencies, imported by their sections.
 """
@@ -62,7 +65,7 @@ __all__ = ["SECTIONS", "DEFAULT_SECTIONS", "BenchOptions", "Table", "run_section
 SECTIONS: dict[str, str] = {
     "render": "render", "peers": "peers", "templates": "templates", "extract": "extraction",
     "fullframe": "fullframe", "crlb": "crlb", "reproduce": "reproduce", "frames": "frames",
-    "sweep": "sweep", "dataset": "dataset", "calibrate": "calibrate", "rate": "rate", "loop": "loop",
+    "sweep": "sweep", "dataset": "dataset", "calibrate": "calibrate", "rate": "rate", "loop": "loop", "lis": "lis",
 }
 #: what ``starsmear bench`` runs without ``--sections`` (not the long sweep and calibrate)
 DEFAULT_SECTIONS: tuple[str, ...] = ("render", "peers", "templates", "extract", "fullframe",

@@ -35,6 +35,11 @@ class BenchOptions:
         (None: 3 / 1, quick 1)
     rate_frames : frames (random pointings) per cell of the ``rate`` section
     loop_sequences, loop_frames : sequences and frames per sequence of the ``loop`` section
+    lis_pointings, lis_rates : section ``lis``: random pointings per rate (None: 1000,
+        quick 20) and the rates (deg/s)
+    lis_peer_frames : of those, the first frames given to each peer (None: 100, quick 5)
+    tetra3rs_python, cedar_python : the Python of each peer's own virtual environment
+        (None: that peer is not run)
     """
 
     quick: bool = False
@@ -55,6 +60,11 @@ class BenchOptions:
     rate_frames: int = 100
     loop_sequences: int = 50
     loop_frames: int = 100
+    lis_pointings: int | None = None
+    lis_rates: tuple[float, ...] = (0.0, 1.0, 3.0, 5.0, 10.0)
+    lis_peer_frames: int | None = None
+    tetra3rs_python: str | None = None
+    cedar_python: str | None = None
 
     def n_repeats(self, full: int = 9, quick: int = 3) -> int:
         """Repeats of a timing (its median is reported): ``repeats`` if given."""
