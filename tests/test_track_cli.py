@@ -50,7 +50,9 @@ def test_track_runs_the_loop_over_rendered_frames(frames, run_cli, tmp_path):
                                 str(tmp_path / "t.png"))
     assert code == 0, err
     rows = list(csv.DictReader(out.open()))
-    assert [r["mode"] for r in rows] == ["lost-in-space"] * 2 + ["tracking"] * 3
+    # frame 1 is acquired again unless frame 0's rolling shutter gave the rate's sign
+    assert rows[0]["mode"] == "lost-in-space" and rows[1]["mode"] in ("lost-in-space", "tracking")
+    assert [r["mode"] for r in rows[2:]] == ["tracking"] * 3
     # lost in space alone, then tracked with the sensor's own rate: every frame correct,
     # the rate across the boresight within 0.05 deg/s of the truth once tracked
     assert all(r["correct"] == "1" for r in rows[1:]), [r["cross_err_arcsec"] for r in rows]
