@@ -20,16 +20,20 @@ from starsmear.sim.sensor import Sensor
 W = np.radians([2.6, 1.5, 0.4])  # 3 deg/s across the boresight and 0.4 deg/s of roll
 
 
+def _frames(sensor, cat, motion, n, seed, pointing=(1.0, 0.5, 0.2)):
+    """n full rendered frames of one rotation at 10 Hz, 50 ms."""
+    scenes = scene_sequence(*pointing, sensor=sensor, exposure_s=0.05, frames=n, interval_s=0.1,
+                            motion=motion, catalog=cat)
+    rng = np.random.default_rng(seed)
+    return [FrameData(sensor=sensor, rng=rng, index=k, scene=sc,
+                      frame=render(sc, sensor, rng=rng), frame_interval_s=0.1)
+            for k, sc in enumerate(scenes)]
+
+
 @pytest.fixture(scope="module")
 def sequence():
-    s = Sensor()
     cat = load_catalog()
-    scenes = scene_sequence(1.0, 0.5, 0.2, sensor=s, exposure_s=0.05, frames=9, interval_s=0.1,
-                            motion=AngularMotion.constant(W), catalog=cat)
-    rng = np.random.default_rng(5)
-    frames = [FrameData(sensor=s, rng=rng, index=k, scene=sc, frame=render(sc, s, rng=rng),
-                        frame_interval_s=0.1) for k, sc in enumerate(scenes)]
-    return cat, frames
+    return cat, _frames(Sensor(), cat, AngularMotion.constant(W), 9, 5)
 
 
 def _tracker(cat, **kw):
@@ -86,14 +90,10 @@ def test_bad_mode_is_refused(sequence):
 def test_gyro_free_loop_tracks_a_slew_that_speeds_up():
     # 0 -> 10 deg/s in 2 s: the rate from the last four attitudes with a fitted
     # acceleration predicts the windows without a re-acquisition
-    s = Sensor()
     cat = load_catalog()
     alpha = np.radians([4.33, 2.5, 0.0])
-    scenes = scene_sequence(4.0, -0.7, 0.5, sensor=s, exposure_s=0.05, frames=21,
-                            interval_s=0.1, motion=AngularMotion(accel_rad_s2=alpha), catalog=cat)
-    rng = np.random.default_rng(3)
-    frames = [FrameData(sensor=s, rng=rng, index=k, scene=sc, frame=render(sc, s, rng=rng),
-                        frame_interval_s=0.1) for k, sc in enumerate(scenes)]
+    frames = _frames(Sensor(), cat, AngularMotion(accel_rad_s2=alpha), 21, 3,
+                     pointing=(4.0, -0.7, 0.5))
     recs = _tracker(cat, mode="gyro_free").run(frames)
     assert all(r.correct for r in recs)
     assert sum(r.mode == "lost-in-space" for r in recs) == 2 and not any(r.reacquired for r in recs)
@@ -105,13 +105,9 @@ def test_gyro_free_loop_tracks_a_slew_that_speeds_up():
 def test_rolling_shutter_loop_reports_the_centre_rows_attitude():
     # 20 us/row: the rows span 20 ms, 0.06 deg at 3 deg/s; without carrying each star back
     # to the centre row's time the roll error is ~100" (the skew); with it, a few arcsec
-    s = dataclasses.replace(Sensor(), row_readout_us=20.0)
     cat = load_catalog()
-    scenes = scene_sequence(1.0, 0.5, 0.2, sensor=s, exposure_s=0.05, frames=6, interval_s=0.1,
-                            motion=AngularMotion.constant(W), catalog=cat)
-    rng = np.random.default_rng(2)
-    frames = [FrameData(sensor=s, rng=rng, index=k, scene=sc, frame=render(sc, s, rng=rng),
-                        frame_interval_s=0.1) for k, sc in enumerate(scenes)]
+    frames = _frames(dataclasses.replace(Sensor(), row_readout_us=20.0), cat,
+                     AngularMotion.constant(W), 6, 2)
     recs = _tracker(cat, mode="gyro").run(frames)
     tracked = [r for r in recs if r.mode == "tracking"]
     assert len(tracked) == 5 and all(r.correct for r in tracked)
