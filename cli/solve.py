@@ -56,8 +56,12 @@ def _sensor(args, img):
     return s
 
 
-def record(sol, sensor, *, exposure_known: bool) -> dict:
-    """The JSON object of a solution (CONTRACT: ``starsmear solve``)."""
+def record(sol, sensor, *, exposure_known: bool, rate=None, attitude=None) -> dict:
+    """The JSON object of a solution (CONTRACT: ``starsmear solve``).
+
+    ``rate``: the refined rate (:func:`extract.rate.rate_from_solution`), else the
+    blind streak field's; ``attitude``: the rolling shutter's skew-corrected one.
+    """
     from scipy.spatial.transform import Rotation
 
     from ..extract.lis import sensor_fov_deg
@@ -70,23 +74,29 @@ def record(sol, sensor, *, exposure_known: bool) -> dict:
     out: dict = {"solved": bool(idt.solved), "ra_deg": None, "dec_deg": None, "roll_deg": None,
                  "fov_deg": [round(v, 6) for v in fov],
                  "quaternion_icrs_to_sensor": None, "attitude_sigma_arcsec": None}
+    C = idt.attitude if attitude is None else attitude
     if idt.solved:
-        ra, dec, roll = radec_roll_from_attitude(idt.attitude)
+        ra, dec, roll = radec_roll_from_attitude(C)
         sig = np.degrees(np.sqrt(np.clip(np.diag(idt.cov_rad2), 0, None))) * 3600.0
-        q = Rotation.from_matrix(idt.attitude).as_quat()   # (x, y, z, w)
+        q = Rotation.from_matrix(C).as_quat()   # (x, y, z, w)
         out.update(ra_deg=round(math.degrees(ra) % 360.0, 8), dec_deg=round(math.degrees(dec), 8),
                    roll_deg=round(math.degrees(roll) % 360.0, 6),
                    quaternion_icrs_to_sensor=[round(float(v), 10) for v in q],
                    attitude_sigma_arcsec=[round(float(v), 3) for v in sig])
-    rate = sig_rate = None
-    if exposure_known and sf.n_used:
-        rate = [round(float(v), 5) for v in np.degrees(sf.omega_rad_s)]
+    rate_v = sig_rate = signed = None
+    if exposure_known and rate is not None:
+        rate_v = [round(float(v), 5) for v in np.degrees(rate.omega_rad_s)]
+        sig_rate = [round(float(v), 5) for v in np.degrees(rate.sigma_rad_s)]
+        signed = bool(rate.sign_resolved)
+    elif exposure_known and sf.n_used:
+        rate_v = [round(float(v), 5) for v in np.degrees(sf.omega_rad_s)]
         sig_rate = [round(float(v), 5) for v in np.degrees(sf.sigma_rad_s)]
+        signed = False
     corners = np.array([[0, 0], [sensor.width_px - 1, 0], [0, sensor.height_px - 1],
                         [sensor.width_px - 1, sensor.height_px - 1]], float)
     field = sf.streak_at(sensor, corners[:, 0], corners[:, 1]) if sf.n_used else np.zeros((4, 2))
     out.update(
-        rate_deg_s=rate, rate_sigma_deg_s=sig_rate,
+        rate_deg_s=rate_v, rate_sigma_deg_s=sig_rate, rate_sign_resolved=signed,
         streak_px=[round(float(v), 3) for v in sf.boresight_px],
         streak_field_px={"principal_point": [round(float(v), 3) for v in sf.boresight_px],
                          "corners_xy": corners.tolist(),
@@ -137,14 +147,21 @@ def run(args) -> int:
     sensor = _sensor(args, img)
     exp_s = args.exposure_ms * 1e-3 if args.exposure_ms is not None else img.exposure_s
     db = pattern_database(sensor_fov_deg(sensor))     # built once per FOV, then cached
-    sol = solve_image(img.pixels, sensor, exposure_s=exp_s or 1.0, db=db,
-                      catalog_u=catalog_positions(img.epoch))
-    rec = record(sol, sensor, exposure_known=exp_s is not None)
+    catalog_u = catalog_positions(img.epoch)
+    sol = solve_image(img.pixels, sensor, exposure_s=exp_s or 1.0, db=db, catalog_u=catalog_u)
+    rate = C_rs = None
+    if exp_s is not None:  # the rate refined from the streaks, signed by a rolling shutter
+        from ..extract.rate import rate_from_solution
+
+        u = (catalog_u(sol.ident.ids) if catalog_u is not None and sol.solved
+             and len(sol.ident.ids) else None)
+        rate, C_rs = rate_from_solution(img.pixels, sol, sensor, exp_s, u_matched=u)
+    rec = record(sol, sensor, exposure_known=exp_s is not None, rate=rate, attitude=C_rs)
     text = json.dumps(rec) + "\n"
     if args.output is not None:
         write_text(args.output, text)
     if sol.solved and args.wcs is not None:
-        _write_wcs(args.wcs, img, sensor, sol.ident.attitude)
+        _write_wcs(args.wcs, img, sensor, sol.ident.attitude if C_rs is None else C_rs)
     sys.stdout.write(text)
     if not sol.solved:
         sys.stderr.write(f"starsmear: no solution: {sol.ident.reason}\n")

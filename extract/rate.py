@@ -48,7 +48,7 @@ from .tracking import streak_vectors_px
 
 __all__ = ["RateEstimate", "streak_model_px", "rate_jacobian", "rate_from_streaks",
            "rate_crlb", "marginal_blur_information", "rate_from_attitudes", "fuse_rates",
-           "rate_from_image", "rolling_shutter_sign"]
+           "rate_from_image", "rolling_shutter_sign", "rate_from_solution"]
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -404,3 +404,34 @@ def rolling_shutter_sign(sensor: Sensor, xy: np.ndarray, u_icrs: np.ndarray, sig
     signed = RateEstimate(omega_rad_s=rate.omega_rad_s, cov=rate.cov, n_stars=rate.n_stars,
                           chi2_dof=rate.chi2_dof, sign_resolved=abs(d) > 9.0, source=rate.source)
     return signed, C_pos, abs(d)
+
+
+def rate_from_solution(image: np.ndarray, sol, sensor: Sensor, exposure_s: float, *,
+                       u_matched: np.ndarray | None = None, max_stars: int = 30):
+    """The rate of a lost-in-space solution (:class:`extract.lis.LisSolution`), refined.
+
+    Starts from the blind streak field's rate, fits the streaks around the
+    brightest detections (:func:`rate_from_image`) and, under a rolling shutter
+    with the matched stars' catalog directions ``u_matched``, takes its sign and
+    the skew-corrected attitude (:func:`rolling_shutter_sign`).  Returns
+    (RateEstimate or None, attitude or None): the attitude only when the
+    rolling shutter corrected it.
+    """
+    sf, det = sol.field, sol.detections
+    rate = RateEstimate(omega_rad_s=np.asarray(sf.omega_rad_s, float),
+                        cov=np.asarray(sf.cov_rad2_s2, float), n_stars=int(sf.n_used),
+                        sign_resolved=False, source="streak field") if sf.n_used else None
+    if rate is None or len(det) < 3:
+        return rate, None
+    bright = np.argsort(-np.asarray(det["flux"], float), kind="stable")
+    better = rate_from_image(image, np.stack([det["x"], det["y"]], 1)[bright], sensor, exposure_s,
+                             omega_hint=rate.omega_rad_s, max_stars=max_stars)
+    rate = better if better is not None else rate
+    C = None
+    ident = sol.ident
+    if (sensor.row_readout_us > 0 and ident.solved and u_matched is not None
+            and len(ident.ids) >= 3):
+        k = ident.det_index
+        rate, C, _ = rolling_shutter_sign(sensor, np.stack([det["x"][k], det["y"][k]], 1),
+                                          u_matched, sol.sigma_px[k], rate)
+    return rate, C

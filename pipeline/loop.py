@@ -464,7 +464,7 @@ def lis_acquisition(*, catalog, db=None, refine_rate: bool = True, max_rate_star
     rolling shutter, takes its sign and the skew-corrected attitude from the
     identified stars (:func:`extract.rate.rolling_shutter_sign`)."""
     from ..extract.lis import solve_image
-    from ..extract.rate import rate_from_image, rolling_shutter_sign
+    from ..extract.rate import rate_from_solution
 
     order = np.argsort(catalog.ids)
 
@@ -489,24 +489,12 @@ def lis_acquisition(*, catalog, db=None, refine_rate: bool = True, max_rate_star
         sol = solve_image(frame.pixels, data.sensor, exposure_s=data.exposure_s, db=use)
         if not sol.solved:
             return None
-        ident, sf = sol.ident, sol.field
-        rate = RateEstimate(omega_rad_s=np.asarray(sf.omega_rad_s, float),
-                            cov=np.asarray(sf.cov_rad2_s2, float), n_stars=int(sf.n_used),
-                            sign_resolved=False, source="streak field")
-        det = sol.detections
-        if refine_rate and len(det) >= 3:
-            bright = np.argsort(-np.asarray(det["flux"], float), kind="stable")
-            xy = np.stack([det["x"], det["y"]], 1)[bright]
-            better = rate_from_image(frame.pixels, xy, data.sensor, data.exposure_s,
-                                     omega_hint=rate.omega_rad_s, max_stars=max_rate_stars)
-            if better is not None:
-                rate = better
-        C, cov = ident.attitude, ident.cov_rad2
-        if data.sensor.row_readout_us > 0 and len(ident.ids) >= 3:
-            k = ident.det_index
-            u = unit(ident.ids, _frame_epoch_jyear(data))
-            rate, C, _ = rolling_shutter_sign(data.sensor, np.stack([det["x"][k], det["y"][k]], 1),
-                                              u, sol.sigma_px[k], rate)
+        ident = sol.ident
+        u = unit(ident.ids, _frame_epoch_jyear(data)) if len(ident.ids) else None
+        rate, C_rs = rate_from_solution(frame.pixels, sol, data.sensor, data.exposure_s,
+                                        u_matched=u, max_stars=max_rate_stars if refine_rate else 0)
+        C = ident.attitude if C_rs is None else C_rs
+        cov = ident.cov_rad2
         return Acquisition(attitude=C, attitude_cov=cov, rate=rate,
                            stars_matched=len(ident.ids))
 

@@ -59,3 +59,24 @@ def test_track_runs_the_loop_over_rendered_frames(frames, run_cli, tmp_path):
     for r in rows[2:]:
         assert abs(float(r["rate_err_x_deg_s"])) < 0.05 and abs(float(r["rate_err_y_deg_s"])) < 0.05
     assert (tmp_path / "t.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_solve_reports_the_refined_signed_rate(run_cli, tmp_path):
+    # the paper sensor's rolling shutter (2 us/row: the rows span 2 ms, ~1.2 px at 10 deg/s)
+    # signs the rate from one frame through the identified stars
+    import json
+
+    import numpy as np
+
+    img = tmp_path / "f.fits"
+    code, _, err = run_cli("render", "--ra", "200", "--dec", "-20", "--rate", "5.77,5.77,5.77",
+                           "--exposure-ms", "50", "--seed", "4", "-o", str(img))
+    assert code == 0, err
+    code, out, err = run_cli("solve", str(img))
+    assert code == 0, err
+    d = json.loads(out)
+    assert d["rate_sign_resolved"] is True
+    w, s = np.array(d["rate_deg_s"]), np.array(d["rate_sigma_deg_s"])
+    assert np.all(np.abs(w - 5.77) < 4 * s + 1e-3), (w, s)
+    assert s[0] < 0.03 and s[1] < 0.03  # the bound at 10 deg/s three-axis is ~0.014
