@@ -328,11 +328,14 @@ def fuse_rates(*estimates: RateEstimate) -> RateEstimate:
 
 
 def rate_from_image(image: np.ndarray, xy: np.ndarray, sensor: Sensor, exposure_s: float, *,
-                    omega_hint, max_stars: int = 30, sign_reference=None,
+                    omega_hint, max_stars: int = 100, sign_reference=None,
                     config=None) -> RateEstimate | None:
     """The rate from the streaks of one frame around detected stars.
 
-    Windows around the ``max_stars`` first centres ``xy`` (brightest first),
+    Windows around the ``max_stars`` first centres ``xy`` (brightest first; the
+    brightest saturate under the paper sensor's 45 ke- ADC range, so the fainter
+    ones carry much of the information: 30 stars gave 1.6x the bound across the
+    boresight at 3 deg/s, 100 stars 1.05x, in 30 frames),
     sized for the streak of ``omega_hint`` (e.g. the blind streak field of
     :mod:`extract.streakfield`); each streak is fitted
     (:func:`extract.streakfit.fit_streaks`) and the rate fitted to them
@@ -407,7 +410,7 @@ def rolling_shutter_sign(sensor: Sensor, xy: np.ndarray, u_icrs: np.ndarray, sig
 
 
 def rate_from_solution(image: np.ndarray, sol, sensor: Sensor, exposure_s: float, *,
-                       u_matched: np.ndarray | None = None, max_stars: int = 30):
+                       u_matched: np.ndarray | None = None, max_stars: int = 100):
     """The rate of a lost-in-space solution (:class:`extract.lis.LisSolution`), refined.
 
     Starts from the blind streak field's rate, fits the streaks around the

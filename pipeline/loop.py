@@ -462,7 +462,9 @@ def lis_acquisition(*, catalog, db=None, refine_rate: bool = True, max_rate_star
     (:func:`extract.lis.solve_image`), refines the blind rate from the streaks
     around the detections (:func:`extract.rate.rate_from_image`) and, under a
     rolling shutter, takes its sign and the skew-corrected attitude from the
-    identified stars (:func:`extract.rate.rolling_shutter_sign`)."""
+    identified stars (:func:`extract.rate.rolling_shutter_sign`).  The loop needs the
+    acquisition's rate only to open the next windows, so it fits the 30 brightest
+    streaks (``max_rate_stars``; ``starsmear solve`` fits 100)."""
     from ..extract.lis import solve_image
     from ..extract.rate import rate_from_solution
 

@@ -57,7 +57,7 @@ def _bound(frame, sensor, omega, n_stars):
     return np.sqrt(np.diag(cov))
 
 
-def bench_rate(sensor, *, cells, frames: int, seed: int, max_stars: int = 30) -> list[tuple]:
+def bench_rate(sensor, *, cells, frames: int, seed: int, max_stars: int = 100) -> list[tuple]:
     """Rows (cell, frames, solved, sign right, rms err x/y/z, bound x/y/z, err/bound across,
     median ms) in deg/s."""
     from ...catalog.load import load_catalog
