@@ -48,6 +48,13 @@ def add_arguments(p) -> None:
                    help="window budgets to scan")
     g.add_argument("--calibrate-workers", type=int, default=1, metavar="W",
                    help="workers of the calibration sweeps (default 1: in-process)")
+    g = p.add_argument_group("sections rate and loop (the rate from the image, the gyro-free loop)")
+    g.add_argument("--rate-frames", type=int, default=100, metavar="N",
+                   help="random pointings per cell of the rate section (default 100)")
+    g.add_argument("--loop-sequences", type=int, default=50, metavar="N",
+                   help="sequences of the loop section at 10 deg/s (default 50)")
+    g.add_argument("--loop-frames", type=int, default=100, metavar="N",
+                   help="frames per sequence (default 100)")
     g = p.add_argument_group("section lis (lost in space vs rate, peers side by side)")
     g.add_argument("--lis-pointings", type=int, default=None, metavar="N",
                    help="random pointings per rate (default 1000, --quick 20)")
@@ -91,6 +98,9 @@ def run(args) -> int:
         validate.whole("--dataset-frames", n, minimum=2, maximum=validate.MAX_FRAMES)
     if args.frames_repeats is not None:
         validate.whole("--frames-repeats", args.frames_repeats, minimum=1)
+    for name, v in (("--rate-frames", args.rate_frames), ("--loop-sequences", args.loop_sequences),
+                    ("--loop-frames", args.loop_frames)):
+        validate.whole(name, v, minimum=1, maximum=validate.MAX_FRAMES)
     for name in ("lis_pointings", "lis_peer_frames"):
         if getattr(args, name) is not None:
             validate.whole("--" + name.replace("_", "-"), getattr(args, name), minimum=1,
@@ -104,6 +114,8 @@ def run(args) -> int:
         calibrate_frames=args.calibrate_frames, calibrate_q_e=_list(args.calibrate_q),
         calibrate_windows=_list(args.calibrate_windows, int), calibrate_workers=args.calibrate_workers,
         dataset_frames=_list(args.dataset_frames, int), frames_repeats=args.frames_repeats,
+        rate_frames=args.rate_frames, loop_sequences=args.loop_sequences,
+        loop_frames=args.loop_frames,
         lis_pointings=args.lis_pointings, lis_rates=_list(args.lis_rates),
         lis_peer_frames=args.lis_peer_frames, tetra3rs_python=args.tetra3rs_python,
         cedar_python=args.cedar_python)

@@ -15,6 +15,8 @@ field           type                     filled by
 ``extractions`` (:class:`Extraction`,)   ``extract``
 ``scores``      (FrameScore,)            ``score`` (``score_lis``: LisScore)
 ``solution``    extract.lis.LisSolution  ``lost_in_space``
+``prior``       loop.TrackState          the tracking loop (the previous frame's)
+``estimate``    loop.TrackState          ``attitude`` (None: tracking failed)
 ==============  =======================  =====================================
 
 The next stages (blind detection, identification, attitude, rate) add their
@@ -133,6 +135,8 @@ class FrameData:
     extractions: tuple[Extraction, ...] = ()
     scores: tuple = ()
     solution: object | None = None
+    prior: object | None = None
+    estimate: object | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.rng, np.random.Generator):

@@ -9,8 +9,8 @@ repeated runs (wall time, ``time.perf_counter``); ratios are of medians.  A sect
 module here with ``run_section(options, sensor) -> list[Table]``; the library returns the
 tables (and their Markdown, :func:`to_markdown`), the CLI prints and writes them.
 
-Sections (the default list is :data:`DEFAULT_SECTIONS`; ``sweep``, ``dataset`` and ``calibrate``
-take minutes and run only when named):
+Sections (the default list is :data:`DEFAULT_SECTIONS`; ``sweep``, ``dataset``, ``calibrate``,
+``rate`` and ``loop`` take minutes and run only when named):
 
 ``render``
     the renderer stage by stage: whole frame and windows against their targets, and the
@@ -35,6 +35,10 @@ take minutes and run only when named):
     ``render --frames N`` with 1 vs 2 local workers, N = 200 ... (:mod:`.dataset`);
 ``calibrate`` (opt-in, an experiment)
     the reproduction's calibration scan (:mod:`experiments.calibrate`);
+``rate`` (opt-in)
+    the body rate from one frame against its Cramér-Rao bound (:mod:`.rate`);
+``loop`` (opt-in)
+    the tracking loop with a gyro, without one, and with a failing gyro (:mod:`.rate`);
 ``lis`` (opt-in, minutes)
     lost in space from one frame vs rate, with tetra3rs and cedar-solve side by side in
     their own environments (:mod:`.lis`).
@@ -61,7 +65,7 @@ __all__ = ["SECTIONS", "DEFAULT_SECTIONS", "BenchOptions", "Table", "run_section
 SECTIONS: dict[str, str] = {
     "render": "render", "peers": "peers", "templates": "templates", "extract": "extraction",
     "fullframe": "fullframe", "crlb": "crlb", "reproduce": "reproduce", "frames": "frames",
-    "sweep": "sweep", "dataset": "dataset", "calibrate": "calibrate", "lis": "lis",
+    "sweep": "sweep", "dataset": "dataset", "calibrate": "calibrate", "rate": "rate", "loop": "loop", "lis": "lis",
 }
 #: what ``starsmear bench`` runs without ``--sections`` (not the long sweep and calibrate)
 DEFAULT_SECTIONS: tuple[str, ...] = ("render", "peers", "templates", "extract", "fullframe",

@@ -33,6 +33,8 @@ class BenchOptions:
     dataset_frames : sequence lengths of the timed ``render --frames N --workers W``
     frames_repeats : repeats of the fresh-process runs of ``frames`` / ``dataset``
         (None: 3 / 1, quick 1)
+    rate_frames : frames (random pointings) per cell of the ``rate`` section
+    loop_sequences, loop_frames : sequences and frames per sequence of the ``loop`` section
     lis_pointings, lis_rates : section ``lis``: random pointings per rate (None: 1000,
         quick 20) and the rates (deg/s)
     lis_peer_frames : of those, the first frames given to each peer (None: 100, quick 5)
@@ -55,6 +57,9 @@ class BenchOptions:
     calibrate_workers: int = 1
     dataset_frames: tuple[int, ...] = (200, 1000, 2000)
     frames_repeats: int | None = None
+    rate_frames: int = 100
+    loop_sequences: int = 50
+    loop_frames: int = 100
     lis_pointings: int | None = None
     lis_rates: tuple[float, ...] = (0.0, 1.0, 3.0, 5.0, 10.0)
     lis_peer_frames: int | None = None
