@@ -24,14 +24,12 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import shutil
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import Interrupted, StarsmearError
-from ..core.files import WriteError, atomic_write
+from ..core.files import atomic_write
 
 __all__ = ["FrameJob", "INDEX_COLUMNS", "render_frames", "render_chunk", "index_path",
            "frame_path", "index_row"]
@@ -190,7 +188,7 @@ def render_frames(job: FrameJob, *, workers: int | None = 1, scheduler: str | No
     """
     from ..sim.scene import sequence_attitudes, sequence_times
     from .results_io import write_rows
-    from .sweep import LostCluster, prepare_parts, run_task_list
+    from .sweep import prepare_parts, resumable, run_task_list
 
     index = index_path(job.output)
     sensor = job.make_sensor()
@@ -213,7 +211,7 @@ def render_frames(job: FrameJob, *, workers: int | None = 1, scheduler: str | No
     Cs = sequence_attitudes(np.radians(job.ra_deg), np.radians(job.dec_deg),
                             np.radians(job.roll_deg), motion, t)
     jmap = asdict(job)
-    try:
+    with resumable(pdir, created, "f*.json", resume_opt="--resume", kept="finished frames"):
         run_task_list(render_chunk, tasks, pdir, args_of=lambda tk: (jmap, tk[0], tk[1],
                                                                       Cs[tk[0]:tk[1]]),
                       name_of=_task_name, key_prefix=f"render-{job.fingerprint()}",
@@ -223,14 +221,4 @@ def render_frames(job: FrameJob, *, workers: int | None = 1, scheduler: str | No
         for tk in tasks:
             rows.extend(json.loads((pdir / f"{_task_name(tk)}.json").read_text()))
         write_rows(rows, list(INDEX_COLUMNS), index)
-    except BaseException as exc:
-        kept = any(pdir.glob("f*.json"))
-        if created and not kept:
-            shutil.rmtree(pdir, ignore_errors=True)
-        if isinstance(exc, KeyboardInterrupt) and kept:
-            raise Interrupted(f"rerun with --resume to continue ({pdir.name}/ keeps the "
-                              "finished frames)") from None
-        if isinstance(exc, LostCluster | WriteError) and kept:
-            raise StarsmearError(f"{exc}; rerun with --resume to continue") from None
-        raise
     return index

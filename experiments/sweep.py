@@ -289,22 +289,32 @@ def run_sweep(grid: Grid, results: str | os.PathLike, *, workers: int | None = N
     check_size(grid, chunk_frames)
     pdir, tasks, created = _prepare(grid, results, resume=resume, overwrite=overwrite,
                                     chunk_frames=chunk_frames)
-    try:
+    with resumable(pdir, created, "c*.json", resume_opt="`resume`", kept="finished tasks"):
         _run_tasks(grid, results, pdir, tasks, workers=workers, scheduler=scheduler,
                    progress=progress, label=label, force_cluster=force_cluster,
                    warm_workers=warm_workers)
         write_results_file(grid, results)
-    except BaseException as exc:
-        kept = any(pdir.glob("c*.json"))
-        if created and not kept:  # nothing to resume: leave nothing behind
-            shutil.rmtree(pdir, ignore_errors=True)
-        if isinstance(exc, KeyboardInterrupt) and kept:
-            raise Interrupted(f"rerun with `resume` to continue ({pdir.name}/ keeps the "
-                              "finished tasks)") from None
-        if isinstance(exc, LostCluster | WriteError) and kept:
-            raise StarsmearError(f"{exc}; rerun with `resume` to continue") from None
-        raise
     return results
+
+
+@contextmanager
+def resumable(pdir: Path, created: bool, parts_glob: str, *, resume_opt: str, kept: str):
+    """Around a run of tasks whose parts go to ``pdir``: on any failure, a ``pdir`` this run
+    created and that holds no finished part (``parts_glob``) is removed (nothing to resume:
+    nothing left behind); with parts kept, Ctrl-C and a lost cluster or a failed write end
+    in one line that says to rerun with ``resume_opt``."""
+    try:
+        yield
+    except BaseException as exc:
+        has_parts = any(pdir.glob(parts_glob))
+        if created and not has_parts:
+            shutil.rmtree(pdir, ignore_errors=True)
+        if isinstance(exc, KeyboardInterrupt) and has_parts:
+            raise Interrupted(f"rerun with {resume_opt} to continue ({pdir.name}/ keeps the "
+                              f"{kept})") from None
+        if isinstance(exc, LostCluster | WriteError) and has_parts:
+            raise StarsmearError(f"{exc}; rerun with {resume_opt} to continue") from None
+        raise
 
 
 class LostCluster(StarsmearError):
