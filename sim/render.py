@@ -146,9 +146,10 @@ def _truth(scene: Scene, sensor: Sensor, idx, u, flux, peak) -> np.ndarray:
     q = np.linspace(-0.5, 0.5, 65) * T
     X = np.empty((n, 65))
     Y = np.empty((n, 65))
-    if tr > 0:
-        for j, dq in enumerate(q):
-            X[:, j], Y[:, j] = _positions_at(u, C, m, sensor, t_mid + dq)
+    if tr > 0:  # every star at its own 65 instants, in one pass
+        t_all = (t_mid[:, None] + q[None, :]).reshape(-1)
+        X, Y = _positions_at(np.repeat(u, len(q), axis=0), C, m, sensor, t_all)
+        X, Y = X.reshape(n, len(q)), Y.reshape(n, len(q))
     else:
         X, Y = positions(u, C, m, sensor, q)
     ra, dec = unit_to_radec(stars.u_icrs[idx])

@@ -263,10 +263,30 @@ def _row_weights(rows: np.ndarray, t_s: np.ndarray, dt_s: float, *, exposure_s: 
 
     rows : (c, ny) absolute row indices; returns (c, K, ny).
     """
-    t_row = (rows - cy_rows) * row_time_s
-    lo = np.maximum(t_s[None, :, None] - dt_s / 2, t_row[:, None, :] - exposure_s / 2)
-    hi = np.minimum(t_s[None, :, None] + dt_s / 2, t_row[:, None, :] + exposure_s / 2)
-    return np.clip(hi - lo, 0.0, None) / exposure_s
+    rows = np.ascontiguousarray(rows, dtype=np.float64)
+    t_s = np.ascontiguousarray(t_s, dtype=np.float64)
+    out = np.empty((rows.shape[0], t_s.shape[0], rows.shape[1]))
+    _row_weights_kernel(rows, t_s, float(dt_s) / 2, float(exposure_s), float(row_time_s),
+                        float(cy_rows), out)
+    return out
+
+
+@njit(cache=True, fastmath=False)
+def _row_weights_kernel(rows, t_s, half_dt, exposure_s, row_time_s, cy_rows, out):
+    """Compiled: the operations of the numpy expression
+    clip(min(t + dt/2, t_row + T/2) - max(t - dt/2, t_row - T/2), 0) / T, element by
+    element in the same order (the same float64 results)."""
+    half_T = exposure_s / 2
+    for c in range(rows.shape[0]):
+        for k in range(t_s.shape[0]):
+            a_lo = t_s[k] - half_dt
+            a_hi = t_s[k] + half_dt
+            for y in range(rows.shape[1]):
+                t_row = (rows[c, y] - cy_rows) * row_time_s
+                lo = max(a_lo, t_row - half_T)
+                hi = min(a_hi, t_row + half_T)
+                d = hi - lo
+                out[c, k, y] = (d if d > 0.0 else 0.0) / exposure_s
 
 
 #: Paths with at most this many sub-steps are evaluated directly (exact normal CDF, float64).
