@@ -113,3 +113,27 @@ def test_rolling_shutter_loop_reports_the_centre_rows_attitude():
     assert len(tracked) == 5 and all(r.correct for r in tracked)
     assert max(r.cross_err_arcsec for r in tracked) < 10.0
     assert max(r.roll_err_arcsec for r in tracked) < 40.0
+
+
+@pytest.mark.slow
+def test_loop_sweep_runs_whole_sequences(tmp_path):
+    # a loop grid: each task is one whole sequence (a loop cannot start mid-way), the
+    # results have the loop's columns, and the frames are those of its own pointing
+    from starsmear.experiments.grid import Grid
+    from starsmear.experiments.loop_runner import LOOP_SUMMARY
+    from starsmear.experiments.results_io import read_rows
+    from starsmear.experiments.sweep import run_sweep, tasks_of
+
+    grid = Grid(rates_deg_s=(3.0,), exposures_ms=(50.0,), methods=("mlfit",), frames=8,
+                loop="gyro_free", sequence_frames=4)
+    assert tasks_of(grid, chunk_frames=10) == [(0, 0, 4), (0, 4, 8)]
+    out = run_sweep(grid, tmp_path / "loop.csv", progress=False)
+    rows = read_rows(out)
+    assert len(rows) == 1 and set(LOOP_SUMMARY) <= set(rows[0])
+    r = rows[0]
+    assert r["loop"] == "gyro_free" and int(r["frames"]) == 8
+    assert float(r["correct_frac"]) == 1.0 and int(r["reacquisitions"]) == 0
+    # two sequences, each acquired on its first frame (and its second without a signed rate)
+    assert 2 <= int(r["acquisitions"]) <= 4
+    with pytest.raises(StarsmearError, match="loop must be one of"):
+        Grid(rates_deg_s=(3.0,), exposures_ms=(50.0,), methods=("mlfit",), loop="sometimes")
