@@ -168,8 +168,8 @@ def _rolling_shutter(ident, det, sig, cov, along, sensor: Sensor, sf: StreakFiel
     if catalog_u is not None:
         ref = catalog_u(ident.ids)
     else:
-        pos = {int(h): i for i, h in enumerate(db.verify_ids)}
-        ref = db.verify_u[[pos[int(h)] for h in ident.ids]]
+        order = np.argsort(db.verify_ids, kind="stable")  # ids are unique: their rows
+        ref = db.verify_u[order[np.searchsorted(db.verify_ids[order], ident.ids)]]
     pix = 1.0 / sensor.focal_length_px
     best = None
     for sgn in (1.0, -1.0):
