@@ -207,6 +207,12 @@ def render_frames(job: FrameJob, *, workers: int | None = 1, scheduler: str | No
                                        overwrite_opt="a new run")
     if old is not None:
         chunk_frames = int(old.get("chunk_frames", chunk_frames))
+        # a run killed while it wrote a frame leaves that frame's temporary file
+        # (core.files.atomic_write, ``.NAME.*``); the frame is rewritten by its task
+        for k in range(job.frames):
+            p = frame_path(job.output, k, job.frames)
+            for stale in p.parent.glob(f".{p.name}.*"):
+                stale.unlink(missing_ok=True)
     tasks = [(a, min(a + chunk_frames, job.frames)) for a in range(0, job.frames, chunk_frames)]
     Cs = sequence_attitudes(np.radians(job.ra_deg), np.radians(job.dec_deg),
                             np.radians(job.roll_deg), motion, t)

@@ -109,6 +109,10 @@ def prepare_parts(results: Path, manifest: dict, *, resume: bool, overwrite: boo
         if old.get("fingerprint") != manifest["fingerprint"]:
             raise StarsmearError(f"{results} was written by a different {what}; refusing to "
                                  "resume (nothing was changed)")
+        # a run killed while it wrote a part leaves that part's temporary file
+        # (core.files.atomic_write); the part itself is missing and will be recomputed
+        for stale in pdir.glob(".*.tmp"):
+            stale.unlink(missing_ok=True)
         return pdir, old, False
     if not overwrite:
         if results.exists():
