@@ -130,6 +130,16 @@ class StarTable:
         return float(np.hypot(self.pmra_mas_yr, self.pmdec_mas_yr).max()) if len(self) else 0.0
 
     @cached_property
+    def _id_order(self) -> np.ndarray:
+        return np.argsort(self.ids, kind="stable")
+
+    def rows_of(self, ids) -> np.ndarray:
+        """Row indices of the catalog ids ``ids`` (each must be in the table; the sort
+        behind the lookup is computed once)."""
+        order = self._id_order
+        return order[np.searchsorted(self.ids[order], np.asarray(ids, dtype=np.int64))]
+
+    @cached_property
     def unit_vectors(self) -> np.ndarray:
         """(n, 3) ICRS unit vectors at the catalog epoch."""
         return radec_to_unit(self.ra_rad, self.dec_rad)

@@ -95,10 +95,8 @@ def catalog_positions(epoch: str | None, catalog=None):
         julian_year_tt(epoch)
     except StarsmearError:
         return None          # an epoch we cannot read: the database's positions
-    pos = {int(h): i for i, h in enumerate(catalog.ids)}
-
     def u_of(ids) -> np.ndarray:
-        return catalog.unit_vectors_at(epoch, np.array([pos[int(h)] for h in ids], np.int64))
+        return catalog.unit_vectors_at(epoch, catalog.rows_of(ids))
 
     return u_of
 

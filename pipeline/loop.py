@@ -178,6 +178,17 @@ class Predict:
         return dataclasses.replace(data, guide=guide, plan=plan)
 
 
+def _residuals_rad(body: np.ndarray, ref: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Angle (rad) between each measured direction and its catalog star through ``C``."""
+    return np.arccos(np.clip(np.einsum("ij,ij->i", body, ref @ C.T), -1, 1))
+
+
+def _history_rate(history: tuple) -> RateEstimate:
+    """The rate through a history of (t, attitude, covariance) (:func:`rate_from_attitudes`)."""
+    ts, Cs, covs = zip(*history, strict=True)
+    return rate_from_attitudes(ts, np.stack(Cs), np.stack(covs))
+
+
 def wahba_covariance(body: np.ndarray, sigma_rad: float) -> np.ndarray:
     """Attitude error covariance (3, 3), sensor axes, of n unit vectors with isotropic
     errors ``sigma_rad`` (Shuster's QUEST covariance, sigma^2 (sum I - b b^T)^-1)."""
@@ -219,14 +230,14 @@ class SolveAttitude:
             body = Rotation.from_rotvec(np.outer(t_i, data.plan.omega_gyro_rad_s)).apply(body)
         ref = guide.u_icrs[w.star_index[ok]]
         C = solve_wahba(body, ref)
-        res = np.arccos(np.clip(np.einsum("ij,ij->i", body, ref @ C.T), -1, 1)) * RAD_TO_ARCSEC
+        res = _residuals_rad(body, ref, C) * RAD_TO_ARCSEC
         keep = res <= cfg.outlier_arcsec
         if keep.sum() < cfg.min_stars:
             return dataclasses.replace(data, estimate=None)
         if not keep.all():
             body, ref = body[keep], ref[keep]
             C = solve_wahba(body, ref)
-            res = np.arccos(np.clip(np.einsum("ij,ij->i", body, ref @ C.T), -1, 1)) * RAD_TO_ARCSEC
+            res = _residuals_rad(body, ref, C) * RAD_TO_ARCSEC
         n = len(body)
         rms = float(np.sqrt(np.mean(res ** 2) * n / max(n - 1.5, 1.0)))
         if rms > cfg.max_residual_arcsec:
@@ -234,10 +245,7 @@ class SolveAttitude:
         cov = wahba_covariance(body, max(rms, 0.5) / RAD_TO_ARCSEC)
         t = prior.t_s + data.frame_interval_s
         history = (prior.history + ((t, C, cov),))[-cfg.rate_frames:]
-        rate = prior.rate
-        if len(history) >= 2:
-            ts, Cs, covs = zip(*history, strict=True)
-            rate = rate_from_attitudes(ts, np.stack(Cs), np.stack(covs))
+        rate = _history_rate(history) if len(history) >= 2 else prior.rate
         est = TrackState(t_s=t, attitude=C, attitude_cov=cov, rate=rate, history=history,
                          mode="tracking", stars_matched=n)
         return dataclasses.replace(data, estimate=est)
@@ -364,8 +372,7 @@ class Tracker:
         history = history[-self.config.rate_frames:]
         rate = a.rate
         if len(history) >= 2:
-            ts, Cs, covs = zip(*history, strict=True)
-            line = rate_from_attitudes(ts, np.stack(Cs), np.stack(covs))
+            line = _history_rate(history)
             # this frame's own streaks measure the rate too (best about the boresight, where
             # the attitudes' roll is weak): the line gives their sign
             rate = line if a.rate is None else fuse_rates(line, a.rate)
@@ -450,7 +457,7 @@ def truth_acquisition(method: str = "simple", *, max_windows: int = 16):
         body = unproject(data.sensor, det["x"][ok], det["y"][ok])
         ref = out.guide.u_icrs[out.windows.star_index[ok]]
         C = solve_wahba(body, ref)
-        res = np.arccos(np.clip(np.einsum("ij,ij->i", body, ref @ C.T), -1, 1))
+        res = _residuals_rad(body, ref, C)
         cov = wahba_covariance(body, max(float(np.sqrt(np.mean(res ** 2))), 1e-7))
         return Acquisition(attitude=C, attitude_cov=cov, rate=None, stars_matched=len(ok))
 
@@ -465,34 +472,20 @@ def lis_acquisition(*, catalog, db=None, refine_rate: bool = True, max_rate_star
     identified stars (:func:`extract.rate.rolling_shutter_sign`).  The loop needs the
     acquisition's rate only to open the next windows, so it fits the 30 brightest
     streaks (``max_rate_stars``; ``starsmear solve`` fits 100)."""
-    from ..extract.lis import solve_image
+    from ..extract.lis import sensor_fov_deg, solve_image
+    from ..extract.patterns import pattern_database
     from ..extract.rate import rate_from_solution
-
-    order = np.argsort(catalog.ids)
-
-    def unit(ids, epoch_jyear):
-        pos = order[np.searchsorted(catalog.ids[order], ids)]
-        return catalog.unit_vectors_at(epoch_jyear, pos)
-
-    dbs: dict = {}
 
     def acquire(data: FrameData) -> Acquisition | None:
         frame = _need(data, "frame")
-        if db is None:  # the sensor's database, loaded once per acquire function
-            from ..extract.lis import sensor_fov_deg
-            from ..extract.patterns import pattern_database
-
-            fov = round(sensor_fov_deg(data.sensor), 6)
-            if fov not in dbs:
-                dbs[fov] = pattern_database(fov)
-            use = dbs[fov]
-        else:
-            use = db
+        # pattern_database is memoised per FOV: loaded once per process
+        use = db if db is not None else pattern_database(sensor_fov_deg(data.sensor))
         sol = solve_image(frame.pixels, data.sensor, exposure_s=data.exposure_s, db=use)
         if not sol.solved:
             return None
         ident = sol.ident
-        u = unit(ident.ids, _frame_epoch_jyear(data)) if len(ident.ids) else None
+        u = (catalog.unit_vectors_at(_frame_epoch_jyear(data), catalog.rows_of(ident.ids))
+             if len(ident.ids) else None)
         rate, C_rs = rate_from_solution(frame.pixels, sol, data.sensor, data.exposure_s,
                                         u_matched=u, max_stars=max_rate_stars if refine_rate else 0)
         C = ident.attitude if C_rs is None else C_rs

@@ -63,14 +63,13 @@ def bench_rate(sensor, *, cells, frames: int, seed: int, max_stars: int = 100) -
     from ...catalog.load import load_catalog
     from ...extract.lis import sensor_fov_deg, solve_image
     from ...extract.patterns import pattern_database
-    from ...extract.rate import RateEstimate, rate_from_image, rolling_shutter_sign
-    from ...sim.attitude import AngularMotion
+    from ...extract.rate import rate_from_image, rate_from_solution
+    from ...sim.attitude import AngularMotion, attitude_from_radec_roll
     from ...sim.field import stars_in_field
     from ...sim.render import render
     from ...sim.scene import Scene
 
     catalog = load_catalog()
-    order = np.argsort(catalog.ids)
     db = pattern_database(sensor_fov_deg(sensor))
     rng = np.random.default_rng(seed)
     rows = []
@@ -78,7 +77,6 @@ def bench_rate(sensor, *, cells, frames: int, seed: int, max_stars: int = 100) -
         w = np.asarray(w_deg, dtype=float) * DEG
         errs, bounds, times, signs, solved = [], [], [], 0, 0
         for _ in range(frames):
-            from ...sim.attitude import attitude_from_radec_roll
             C = attitude_from_radec_roll(*_pointing(rng))
             motion = AngularMotion.constant(w)
             stars = stars_in_field(catalog, C, sensor, epoch=2026.0, motion=motion,
@@ -91,18 +89,11 @@ def bench_rate(sensor, *, cells, frames: int, seed: int, max_stars: int = 100) -
             det = sol.detections
             if not sol.solved or len(det) < 3:
                 continue
-            bright = np.argsort(-np.asarray(det["flux"], float), kind="stable")
-            est = rate_from_image(frame.pixels, np.stack([det["x"], det["y"]], 1)[bright],
-                                  sensor, EXPOSURE_S, omega_hint=sol.field.omega_rad_s,
-                                  max_stars=max_stars)
-            if est is None:
+            u = catalog.unit_vectors_at(2026.0, catalog.rows_of(sol.ident.ids))
+            est, _ = rate_from_solution(frame.pixels, sol, sensor, EXPOSURE_S, u_matched=u,
+                                        max_stars=max_stars)
+            if est is None or est.source == "streak field":  # the streak fits failed
                 continue
-            if sensor.row_readout_us > 0:
-                k = sol.ident.det_index
-                pos = order[np.searchsorted(catalog.ids[order], sol.ident.ids)]
-                u = catalog.unit_vectors_at(2026.0, pos)
-                est, _, _ = rolling_shutter_sign(sensor, np.stack([det["x"][k], det["y"][k]], 1),
-                                                 u, sol.sigma_px[k], est)
             times.append(time.perf_counter() - t0)
             solved += 1
             e = est.omega_rad_s
@@ -111,11 +102,11 @@ def bench_rate(sensor, *, cells, frames: int, seed: int, max_stars: int = 100) -
             if np.dot(e, w) < 0:
                 e = -e
                 if sensor.row_readout_us > 0:  # refit with the right sign's stretch
+                    bright = np.argsort(-np.asarray(det["flux"], float), kind="stable")
                     e = rate_from_image(frame.pixels,
                                         np.stack([det["x"], det["y"]], 1)[bright], sensor,
                                         EXPOSURE_S, omega_hint=e, max_stars=max_stars,
                                         sign_reference=e).omega_rad_s
-            assert isinstance(est, RateEstimate)
             errs.append(e - w)
             bounds.append(_bound(frame, sensor, w, est.n_stars))
         errs = np.array(errs).reshape(-1, 3) / DEG
