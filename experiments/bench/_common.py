@@ -158,3 +158,17 @@ def frame_data(sensor, scene, rng):
 def ms(t: float) -> str:
     """Seconds as milliseconds, 3 decimals below 10 ms, 1 above."""
     return f"{t * 1e3:.3f}" if t < 0.01 else f"{t * 1e3:.1f}"
+
+
+#: formats of a timing table's (label, wall time s or ratio text, per-frame ms) columns
+TIMING_FORMATS = ("", lambda v: v if isinstance(v, str) else f"{v:.2f}",
+                  lambda v: "" if v is None else f"{v:.1f}")
+
+
+def timing_rows(configs, medians, n_frames: int, speedups) -> tuple:
+    """Rows (label, median s, ms per frame) of each configuration, then one row per
+    ``(text, i, j)`` of ``speedups``: the ratio ``medians[i] / medians[j]``."""
+    rows = [(label, v, 1e3 * v / n_frames) for (label, *_), v in zip(configs, medians)]
+    rows += [(text, f"{medians[i] / medians[j]:.2f}×", None) for text, i, j in speedups]
+    return tuple(rows)
+

@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 from ..sweep import ONE_THREAD_VARS
-from ._common import BenchOptions, Table
+from ._common import TIMING_FORMATS, BenchOptions, Table, timing_rows
 from .frames import ours_command
 
 log = logging.getLogger(__name__)
@@ -83,15 +83,12 @@ def run_section(opts: BenchOptions, sensor=None) -> list[Table]:
                     shutil.rmtree(out.parent)
             m = [statistics.median(t) for t in times]
             med.update({(i, n): v for i, v in enumerate(m)})
-            rows = [(label, v, 1e3 * v / n) for (label, *_), v in zip(CONFIGS, m)]
-            rows += [("speed-up, 2 workers vs in-process", f"{m[0] / m[2]:.2f}×", None),
-                     ("speed-up, 2 workers vs 1-worker cluster", f"{m[1] / m[2]:.2f}×", None)]
+            rows = timing_rows(CONFIGS, m, n, [("speed-up, 2 workers vs in-process", 0, 2),
+                                              ("speed-up, 2 workers vs 1-worker cluster", 1, 2)])
             tables.append(Table(
                 title=f"{n} frames (median of {repeats})",
                 columns=(f"render --frames {n}", "wall time (s)", "per frame (ms)"),
-                rows=tuple(rows), formats=("", lambda v: v if isinstance(v, str) else f"{v:.2f}",
-                                           lambda v: "" if v is None else f"{v:.1f}"),
-                align="lrr", level=3))
+                rows=rows, formats=TIMING_FORMATS, align="lrr", level=3))
     fits = []
     if len(sizes) > 1:
         rows = []

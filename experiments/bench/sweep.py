@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 from ..sweep import ONE_THREAD_VARS
-from ._common import BenchOptions, Table
+from ._common import TIMING_FORMATS, BenchOptions, Table, timing_rows
 
 log = logging.getLogger(__name__)
 
@@ -103,16 +103,14 @@ def run_section(opts: BenchOptions, sensor=None) -> list[Table]:
         n_frames = N_CONDITIONS * frames
         m = [statistics.median(t) for t in times]
         med.update({(i, frames): v for i, v in enumerate(m)})
-        rows = [(label, v, 1e3 * v / n_frames) for (label, *_), v in zip(CONFIGS, m)]
-        rows += [("speed-up, 2 workers vs 1 worker (Dask scaling)", f"{m[1] / m[2]:.2f}×", None),
-                 ("speed-up, 2 workers vs in-process", f"{m[0] / m[2]:.2f}×", None),
-                 ("warm forkserver vs cold spawn, 2 workers", f"{m[3] / m[2]:.2f}×", None)]
+        rows = timing_rows(CONFIGS, m, n_frames,
+                           [("speed-up, 2 workers vs 1 worker (Dask scaling)", 1, 2),
+                            ("speed-up, 2 workers vs in-process", 0, 2),
+                            ("warm forkserver vs cold spawn, 2 workers", 3, 2)])
         tables.append(Table(
             title=f"Sweep of {n_frames} frames ({','.join(methods)}; median of {repeats})",
             columns=(f"sweep of {n_frames} frames", "median wall time (s)", "per frame (ms)"),
-            rows=tuple(rows), formats=("", lambda v: v if isinstance(v, str) else f"{v:.2f}",
-                                       lambda v: "" if v is None else f"{v:.1f}"),
-            align="lrr", level=3))
+            rows=rows, formats=TIMING_FORMATS, align="lrr", level=3))
     fits = []
     if len(sizes) > 1:
         n = [N_CONDITIONS * f for f in sizes]
