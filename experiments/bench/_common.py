@@ -172,3 +172,17 @@ def timing_rows(configs, medians, n_frames: int, speedups) -> tuple:
     rows += [(text, f"{medians[i] / medians[j]:.2f}×", None) for text, i, j in speedups]
     return tuple(rows)
 
+
+def cost_fits(configs, frames, times) -> tuple[list, tuple]:
+    """Straight-line fits of each configuration's wall time against the frame counts:
+    ([(start-up s, s per frame), ...], rows (label, start-up s, ms per frame)).
+    ``times[i]`` are configuration i's times at ``frames``."""
+    import statistics
+
+    fits, rows = [], []
+    for i, (label, *_) in enumerate(configs):
+        slope, icpt = statistics.linear_regression(frames, times[i])
+        fits.append((icpt, slope))
+        rows.append((label, icpt, 1e3 * slope))
+    return fits, tuple(rows)
+

@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 from ..sweep import ONE_THREAD_VARS
-from ._common import TIMING_FORMATS, BenchOptions, Table, timing_rows
+from ._common import TIMING_FORMATS, BenchOptions, Table, cost_fits, timing_rows
 from .frames import ours_command
 
 log = logging.getLogger(__name__)
@@ -91,14 +91,11 @@ def run_section(opts: BenchOptions, sensor=None) -> list[Table]:
                 rows=rows, formats=TIMING_FORMATS, align="lrr", level=3))
     fits = []
     if len(sizes) > 1:
-        rows = []
-        for i, (label, *_) in enumerate(CONFIGS):
-            slope, icpt = statistics.linear_regression(sizes, [med[(i, n)] for n in sizes])
-            fits.append((icpt, slope))
-            rows.append((label, icpt, 1e3 * slope))
+        fits, rows = cost_fits(CONFIGS, sizes, [[med[(i, n)] for n in sizes]
+                                                for i in range(len(CONFIGS))])
         tables.append(Table(
             title="Start-up and per-frame cost (straight-line fit over the sizes)",
-            columns=("configuration", "start-up (s)", "per frame (ms)"), rows=tuple(rows),
+            columns=("configuration", "start-up (s)", "per frame (ms)"), rows=rows,
             formats=("", ".2f", ".1f"), align="lrr", level=3,
             notes=(f"marginal speed-up of 2 workers: {fits[0][1] / fits[2][1]:.2f}× against "
                    f"in-process, {fits[1][1] / fits[2][1]:.2f}× against the 1-worker cluster",)))

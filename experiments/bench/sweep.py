@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 from ..sweep import ONE_THREAD_VARS
-from ._common import TIMING_FORMATS, BenchOptions, Table, timing_rows
+from ._common import TIMING_FORMATS, BenchOptions, Table, cost_fits, timing_rows
 
 log = logging.getLogger(__name__)
 
@@ -114,14 +114,11 @@ def run_section(opts: BenchOptions, sensor=None) -> list[Table]:
     fits = []
     if len(sizes) > 1:
         n = [N_CONDITIONS * f for f in sizes]
-        rows = []
-        for i, (label, *_) in enumerate(CONFIGS):
-            slope, icpt = statistics.linear_regression(n, [med[(i, f)] for f in sizes])
-            fits.append((icpt, slope))
-            rows.append((label, icpt, 1e3 * slope))
+        fits, rows = cost_fits(CONFIGS, n, [[med[(i, f)] for f in sizes]
+                                            for i in range(len(CONFIGS))])
         tables.append(Table(
             title="Start-up and per-frame cost (straight-line fit over the sweep sizes)",
-            columns=("configuration", "start-up (s)", "per frame (ms)"), rows=tuple(rows),
+            columns=("configuration", "start-up (s)", "per frame (ms)"), rows=rows,
             formats=("", ".2f", ".1f"), align="lrr", level=3,
             notes=(f"marginal speed-up of the second worker: {fits[1][1] / fits[2][1]:.2f}×",)))
     log.info("sweep: Dask per-task overhead")
