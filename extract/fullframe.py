@@ -97,7 +97,7 @@ from scipy.spatial import cKDTree
 from scipy.special import erf
 
 from ..core.errors import StarsmearError
-from ..sim.psf import trail_density
+from ..sim.psf import trail_density, trail_density_grid
 from . import _coarse_kernels as _coarse
 from . import _patch_kernels as _patch
 from .context import FrameContext
@@ -333,12 +333,18 @@ def _filters(bx: float, by: float, sigma_px: float, half_px: int):
     cg = np.arange(M, dtype=float) - (M // 2)
     ph = (np.arange(_PHASES) + 0.5) / _PHASES - 0.5
     E = max(K - 1, half_px)
+    # the phases are symmetric (ph[P - 1 - i] = -ph[i]) and so are the streak and the
+    # kernel about their middles: the response at phase -ph is that at +ph turned by
+    # 180 degrees, so half the table (j P + i < P^2 / 2) is correlated, the rest mirrored
+    half = _PHASES * _PHASES // 2
+    jj, ii = np.divmod(np.arange(half), _PHASES)
+    g = (trail_density_grid(cg, np.stack([ph[ii], ph[jj]], axis=1), blur, sigma_px)
+         / gnorm).astype(np.float32)
     resp = np.zeros((_PHASES, _PHASES, 2 * E + 1, 2 * E + 1), np.float32)
-    for j, fy in enumerate(ph):
-        for i, fx in enumerate(ph):
-            dx, dy = np.meshgrid(cg - fx, cg - fy)
-            g = (trail_density(dx, dy, blur, sigma_px) / gnorm).astype(np.float32)
-            resp[j, i, E - K + 1:E + K, E - K + 1:E + K] = cv2.matchTemplate(g, k, cv2.TM_CCORR)
+    inner = resp[:, :, E - K + 1:E + K, E - K + 1:E + K]
+    for n, (j, i) in enumerate(zip(jj, ii)):
+        inner[j, i] = cv2.matchTemplate(g[n], k, cv2.TM_CCORR)
+        inner[_PHASES - 1 - j, _PHASES - 1 - i] = inner[j, i, ::-1, ::-1]
     for a in (k, resp):
         a.setflags(write=False)
     return k, line_filter_tables(blur, sigma_px), resp, gnorm

@@ -132,11 +132,14 @@ def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, 
         R0 = np.array(cov_px, dtype=float)
         R = R0.copy()
         use = np.ones(len(body), bool)
+        # px per rad of rotation, at the measured positions for the steps (it changes by
+        # ~1e-4 of itself per px: the steps' direction, not their fixed point), at the
+        # fitted ones for the covariance below
+        J = streak_jacobian(sensor, xy[:, 0], xy[:, 1], 1.0)
         for it in range(4 if along is not None else 2):
             Rinv = np.linalg.inv(R) * use[:, None, None]     # outliers (below) weigh nothing
             px, py = project(sensor, ref @ C.T)
             r = xy - np.stack([px, py], axis=1)
-            J = streak_jacobian(sensor, px, py, 1.0)              # px per rad of rotation
             JR = np.einsum("nki,nkl->nil", J, Rinv)              # J^T R^-1 (n, 3, 2)
             F = np.einsum("nil,nlj->ij", JR, J)
             g = np.einsum("nil,nl->i", JR, r)
@@ -320,14 +323,11 @@ def _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius, p, t
     """Weighted attitude of the matched stars; all detections matched again, twice."""
     pix = 1.0 / sensor.focal_length_px
     sig = np.asarray(sigma_px, float) * pix
-    uref = db.verify_u
-    id_to_u = dict(zip(db.verify_ids.tolist(), range(len(db.verify_ids))))
-    pat_u = dict(zip(db.ids.tolist(), db.u))
 
     def ref_of(idlist):
         if catalog_u is not None:
             return catalog_u(np.asarray(idlist))
-        return np.array([uref[id_to_u[i]] if i in id_to_u else pat_u[i] for i in idlist])
+        return db.unit_vectors(idlist)
 
     P = np.full((3, 3), np.nan)
     rms = math.nan

@@ -150,8 +150,9 @@ def _rolling_shutter(ident, det, sig, cov, along, sensor: Sensor, sf: StreakFiel
     With a rolling shutter row y is exposed (y - cy) t_row later than the principal
     point's row (the renderer's convention), so a star there is displaced by
     J(p) omega (y - cy) t_row (:func:`extract.streakfield.streak_jacobian`, unit time).
-    The image gives omega only up to sign; both signs are fitted and the one with the
-    smaller residual kept.
+    The image gives omega only up to sign; the sign whose de-skewed stars fit the
+    catalog with the smaller residual (weighted SVD) is kept, then fitted in full
+    (:func:`extract.identify.weighted_attitude` with the centroids' covariances).
     """
     import dataclasses
 
@@ -166,18 +167,20 @@ def _rolling_shutter(ident, det, sig, cov, along, sensor: Sensor, sf: StreakFiel
     if catalog_u is not None:
         ref = catalog_u(ident.ids)
     else:
-        order = np.argsort(db.verify_ids, kind="stable")  # ids are unique: their rows
-        ref = db.verify_u[order[np.searchsorted(db.verify_ids[order], ident.ids)]]
+        ref = db.unit_vectors(ident.ids)
     pix = 1.0 / sensor.focal_length_px
+    # the sign whose de-skewed stars fit the catalog better (weighted SVD: the residuals of
+    # a wrong sign grow with the row, twice the skew), then the one full fit
     best = None
     for sgn in (1.0, -1.0):
         xy = np.stack([x, y], axis=1) - sgn * shift
-        b = unproject(sensor, xy[:, 0], xy[:, 1])
-        C, P, rms = weighted_attitude(b, ref, sig[k] * pix, xy=xy, cov_px=cov[k], sensor=sensor,
-                                      along=None if along is None else along[k])
-        if best is None or rms < best[2]:
-            best = (C, P, rms)
-    C, P, rms = best
+        _, _, rms = weighted_attitude(unproject(sensor, xy[:, 0], xy[:, 1]), ref, sig[k] * pix)
+        if best is None or rms < best[1]:
+            best = (xy, rms)
+    xy = best[0]
+    C, P, rms = weighted_attitude(unproject(sensor, xy[:, 0], xy[:, 1]), ref, sig[k] * pix,
+                                  xy=xy, cov_px=cov[k], sensor=sensor,
+                                  along=None if along is None else along[k])
     return dataclasses.replace(ident, attitude=C, cov_rad2=P,
                                residual_arcsec=math.degrees(rms) * 3600.0)
 
@@ -233,9 +236,12 @@ def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
         Lb = np.linalg.norm(b, axis=1)
         if np.median(Lb) >= 2.0:          # streaks, not round spots: a direction per star
             along = b / np.maximum(Lb, 1e-9)[:, None]
+    # with a rolling shutter the final weighted fit is the de-skewed one (_rolling_shutter):
+    # identify's own ends with the weighted SVD
+    skewed = sensor.row_readout_us > 0 and sf.n_used > 0
     ident = identify(det["x"], det["y"], det["flux"], sig, sensor, db, config=config,
-                     catalog_u=catalog_u, cov_px=cov, along=along)
-    if ident.solved and sensor.row_readout_us > 0 and sf.n_used:
+                     catalog_u=catalog_u, cov_px=None if skewed else cov, along=along)
+    if ident.solved and skewed:
         ident = _rolling_shutter(ident, det, sig, cov, along, sensor, sf, db, catalog_u)
     t2 = time.perf_counter()
     return LisSolution(field=sf, detections=det, sigma_px=sig, ident=ident, t_solve_s=t2 - t0,

@@ -161,7 +161,9 @@ class PatternDatabase:
         order = np.argsort(cell)
         starts = np.searchsorted(cell[order], np.arange(nb * nb + 1))
         for name, val in (("_nb", nb), ("_cell", cw), ("_order", order), ("_starts", starts),
-                          ("_vtree", cKDTree(self.verify_u))):
+                          ("_vtree", cKDTree(self.verify_u)),
+                          ("_vsort", np.argsort(self.verify_ids, kind="stable")),
+                          ("_psort", np.argsort(self.ids, kind="stable"))):
             object.__setattr__(self, name, val)
 
     def __len__(self) -> int:
@@ -189,6 +191,25 @@ class PatternDatabase:
         c = np.concatenate(idx)
         ok = np.all(np.abs(self.seps[c] - seps) <= tol_rad, axis=1)
         return c[ok]
+
+    def unit_vectors(self, ids) -> np.ndarray:
+        """ICRS unit vectors (k, 3) of catalog ``ids``: the verification stars', else the
+        pattern stars' (each id must be one of them)."""
+        ids = np.asarray(ids, dtype=np.int64).reshape(-1)
+        out = np.empty((len(ids), 3))
+        found = np.zeros(len(ids), bool)
+        # the pattern stars first, so that a verification star's own vector wins
+        for sort, cat_ids, u in ((self._psort, self.ids, self.u),
+                                 (self._vsort, self.verify_ids, self.verify_u)):
+            if not len(sort):
+                continue
+            rows = sort[np.minimum(np.searchsorted(cat_ids, ids, sorter=sort), len(sort) - 1)]
+            hit = cat_ids[rows] == ids
+            out[hit] = u[rows[hit]]
+            found |= hit
+        if not np.all(found):
+            raise StarsmearError(f"catalog id {int(ids[~found][0])} is not in the database")
+        return out
 
     def verification_stars(self, boresight: np.ndarray, radius_rad: float) -> np.ndarray:
         """Indices of the verification stars within ``radius_rad`` of ``boresight`` (ICRS)."""

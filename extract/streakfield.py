@@ -186,43 +186,61 @@ def streak_jacobian(sensor: Sensor, x, y, exposure_s: float) -> np.ndarray:
     """
     s = unproject(sensor, np.atleast_1d(x), np.atleast_1d(y))
     d = 1e-6
+    # ds_k = -(d e_k) x s for the three axes, written out (the same numbers as np.cross),
+    # and the twelve displaced directions projected in one call
+    s0, s1, s2 = s[:, 0], s[:, 1], s[:, 2]
+    z = np.zeros_like(s0)
+    ds = np.stack([np.stack([z, d * s2, -(d * s1)], axis=1),
+                   np.stack([-(d * s2), z, d * s0], axis=1),
+                   np.stack([d * s1, -(d * s0), z], axis=1)])          # (3, n, 3)
+    xp, yp = project(sensor, np.concatenate([s[None] + ds, s[None] - ds]))
     J = np.empty((len(s), 2, 3))
-    for k in range(3):
-        e = np.zeros(3)
-        e[k] = d
-        ds = -np.cross(e, s)
-        xp, yp = project(sensor, s + ds)
-        xm, ym = project(sensor, s - ds)
-        J[:, 0, k] = (xp - xm) / (2 * d) * exposure_s
-        J[:, 1, k] = (yp - ym) / (2 * d) * exposure_s
+    J[:, 0, :] = ((xp[:3] - xp[3:]) / (2 * d) * exposure_s).T
+    J[:, 1, :] = ((yp[:3] - yp[3:]) / (2 * d) * exposure_s).T
     return J
 
 
 def _fit(J: np.ndarray, m: np.ndarray, wt: np.ndarray, w0: np.ndarray, outlier_px: float,
          iters: int = 6) -> tuple[np.ndarray, np.ndarray, float]:
-    """IRLS of m_i = +-J_i omega from ``w0``; returns omega, kept mask, weighted cost."""
+    """IRLS of m_i = +-J_i omega from ``w0``; returns omega, kept mask, weighted cost.
+
+    Each step solves the weighted normal equations (3 x 3) of the kept blobs."""
     w = w0.copy()
     keep = np.ones(len(m), bool)
+    JtJ = np.einsum("n,nki,nkj->nij", wt, J, J)       # each blob's J^T W J (n, 3, 3)
+    Jt = J.transpose(0, 2, 1) * wt[:, None, None]      # its J^T W (n, 3, 2)
     for _ in range(iters):
-        pred = np.einsum("nij,j->ni", J, w)
-        sgn = np.where(np.einsum("ni,ni->n", pred, m) >= 0, 1.0, -1.0)
+        pred = J @ w
+        sgn = np.where(np.sum(pred * m, axis=1) >= 0, 1.0, -1.0)
         y = m * sgn[:, None]
         r = np.linalg.norm(y - pred, axis=1)
-        scale = max(1.0, 2.5 * float(np.median(r[keep])) if keep.any() else 1.0)
+        rk = r[keep]
+        scale = max(1.0, 2.5 * _median(rk)) if len(rk) else 1.0
         keep = r <= max(outlier_px, scale)
         if keep.sum() < 3:
             keep = np.ones(len(m), bool)
-        A = (J[keep] * np.sqrt(wt[keep])[:, None, None]).reshape(-1, 3)
-        b = (y[keep] * np.sqrt(wt[keep])[:, None]).reshape(-1)
-        w_new, *_ = np.linalg.lstsq(A, b, rcond=None)
+        F = JtJ[keep].sum(axis=0)
+        g = np.einsum("nij,nj->i", Jt[keep], y[keep])
+        try:
+            w_new = np.linalg.solve(F, g)
+        except np.linalg.LinAlgError:
+            w_new, *_ = np.linalg.lstsq(F, g, rcond=None)
         done = float(np.max(np.abs(w_new - w))) < 1e-7
         w = w_new
         if done:
             break
-    pred = np.einsum("nij,j->ni", J, w)
+    pred = J @ w
     r = np.minimum(np.linalg.norm(m - pred, axis=1), np.linalg.norm(m + pred, axis=1))
     cost = float(np.sum(wt * np.minimum(r, outlier_px) ** 2) / np.sum(wt))
     return w, keep, cost
+
+
+def _median(v: np.ndarray) -> float:
+    """np.median of a 1-D array, without its overhead on a few dozen values."""
+    n = len(v)
+    h = n // 2
+    p = np.partition(v, (h - 1, h) if n % 2 == 0 else h)
+    return float(p[h]) if n % 2 else 0.5 * float(p[h - 1] + p[h])
 
 
 def estimate_streak_field(image: np.ndarray, sensor: Sensor, exposure_s: float, *,

@@ -60,10 +60,11 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+from numba import njit
 from scipy.special import erf, ndtr
 
 __all__ = ["SpotModel", "GaussianSpot", "StraightTrail", "SampledTrail", "pixel_gaussian",
-           "pixel_gaussian_rows", "trail_density", "gaussian_profile_1d",
+           "pixel_gaussian_rows", "trail_density", "trail_density_grid", "gaussian_profile_1d",
            "encircled_energy_3x3", "STATIC_LENGTH_PX"]
 
 _SQRT2 = math.sqrt(2.0)
@@ -223,6 +224,95 @@ def _trail_density_one(dx, dy, bx: float, by: float, s: float) -> np.ndarray:
     along /= 2 * L
     across *= along
     return across
+
+
+#: offsets (in sigmas, across the streak or beyond its ends) past which
+#: :func:`trail_density_grid` writes 0: the density there is below exp(-50) of its peak
+TRAIL_CUTOFF_SIGMA = 10.0
+
+
+def trail_density_grid(grid_px: np.ndarray, shifts_px: np.ndarray, blur_px, sigma_px: float
+                       ) -> np.ndarray:
+    """:func:`trail_density` on a square grid, for many sub-pixel shifts, compiled.
+
+    ``out[n, r, c]`` is ``trail_density(grid[c] - shifts[n, 0], grid[r] - shifts[n, 1])``:
+    the streak's density on the grid with its midpoint at ``shifts[n]`` (the full-frame
+    detector's table of responses at sub-pixel phases).  The same formula, evaluated point
+    by point; points more than :data:`TRAIL_CUTOFF_SIGMA` sigmas from the streak (across
+    it, or beyond an end) are 0, and each row is visited only over the columns of that
+    band, so the cost grows with the band's area, not the grid's.  Agrees with
+    :func:`trail_density` to 1e-12 of its peak (tests/test_physics_models.py).
+
+    Parameters
+    ----------
+    grid_px : (G,) array
+        Ascending, evenly spaced offsets (px), the same along x and y.
+    shifts_px : (S, 2) array
+        The streak's midpoints (x, y) (px).
+    blur_px : (2,) array
+    sigma_px : float
+
+    Returns
+    -------
+    (S, G, G) float64 array
+    """
+    g = np.ascontiguousarray(grid_px, dtype=float)
+    sh = np.ascontiguousarray(np.reshape(shifts_px, (-1, 2)), dtype=float)
+    if len(g) > 1 and not np.allclose(np.diff(g), g[1] - g[0], rtol=0, atol=1e-12 * len(g)):
+        raise ValueError("trail_density_grid needs an evenly spaced grid")
+    b = np.asarray(blur_px, dtype=float).reshape(2)
+    out = np.zeros((len(sh), len(g), len(g)))
+    _trail_grid(g, sh, float(b[0]), float(b[1]), float(sigma_px), TRAIL_CUTOFF_SIGMA,
+                STATIC_LENGTH_PX, out)
+    return out
+
+
+@njit(cache=True, fastmath=False)
+def _trail_grid(g, sh, bx, by, s, cut, static, out):
+    L = math.hypot(bx, by)
+    small = L < static
+    ux, uy = (1.0, 0.0) if small else (bx / L, by / L)
+    half = 0.0 if small else 0.5 * L
+    c = 2.0 * s * s
+    k = math.sqrt(2.0) * s
+    norm = 1.0 / (math.sqrt(2.0 * math.pi) * s)
+    pmax = cut * s
+    amax = half + cut * s
+    n = g.shape[0]
+    step = g[1] - g[0] if n > 1 else 1.0
+    for m in range(sh.shape[0]):
+        sx, sy = sh[m, 0], sh[m, 1]
+        for r in range(n):
+            dy = g[r] - sy
+            # the columns of this row within the band, a little widened (every point is
+            # still tested below): |a| <= amax and |p| <= pmax bound dx
+            lo, hi = -math.inf, math.inf
+            if abs(ux) > 1e-12:
+                e0, e1 = (-amax - dy * uy) / ux, (amax - dy * uy) / ux
+                lo, hi = max(lo, min(e0, e1)), min(hi, max(e0, e1))
+            elif abs(dy * uy) > amax:
+                continue
+            if abs(uy) > 1e-12:
+                e0, e1 = (dy * ux - pmax) / uy, (dy * ux + pmax) / uy
+                lo, hi = max(lo, min(e0, e1)), min(hi, max(e0, e1))
+            elif abs(dy * ux) > pmax:
+                continue
+            if lo > hi:
+                continue
+            q0 = max(0, int(math.floor((lo + sx - g[0]) / step)) - 1)
+            q1 = min(n - 1, int(math.ceil((hi + sx - g[0]) / step)) + 1)
+            for q in range(q0, q1 + 1):
+                dx = g[q] - sx
+                a = dx * ux + dy * uy
+                p = dx * -uy + dy * ux
+                if abs(p) > pmax or abs(a) > amax:
+                    continue
+                across = math.exp(p * p / -c) * norm
+                if small:
+                    along = math.exp(a * a / -c) * norm
+                else:
+                    along = (math.erf((a + half) / k) - math.erf((a - half) / k)) / (2 * L)
+                out[m, r, q] = across * along
 
 
 def gaussian_profile_1d(centres_px: np.ndarray, mu_px: np.ndarray, sigma_px: float, *,

@@ -39,6 +39,7 @@ from starsmear.sim.psf import (
     pixel_gaussian,
     pixel_gaussian_rows,
     trail_density,
+    trail_density_grid,
 )
 from starsmear.sim.render import render, star_signal
 from starsmear.sim.scene import Scene
@@ -168,6 +169,26 @@ def test_trail_density_equals_quadrature(blur):
                        x_end_px=5.0 + blur[0] / 2, y_end_px=7.0 + blur[1] / 2, sigma_px=s,
                        flux_e=3.0)
     assert tr.density(5.0 + dx, 7.0 + dy) == pytest.approx(3.0 * ref, rel=1e-10, abs=1e-14)
+
+
+@pytest.mark.parametrize("blur", BLURS + [(-21.0, 18.0), (0.0, 25.0)])
+def test_trail_density_grid_equals_quadrature(blur):
+    """The compiled phase table (the full-frame detector's): eq (4) by quadrature at a few
+    points, and trail_density everywhere (0 beyond its cutoff band)."""
+    s = 1.02
+    grid = np.arange(-20, 21, dtype=float)
+    shifts = np.array([(0.0, 0.0), (0.4375, -0.0625), (-0.3125, 0.1875)])
+    out = trail_density_grid(grid, shifts, blur, s)
+    assert out.shape == (3, 41, 41)
+    for n, (sx, sy) in enumerate(shifts):
+        dx, dy = np.meshgrid(grid - sx, grid - sy)
+        ref = trail_density(dx, dy, blur, s)
+        assert np.abs(out[n] - ref).max() < 1e-12 * ref.max()
+        for r, c in [(20, 20), (22, 17), (25, 31)]:
+            q = moving_gaussian(grid[c] - sx, grid[r] - sy, blur, s)
+            assert abs(out[n, r, c] - q) < 1e-12 * ref.max()
+    with pytest.raises(ValueError, match="evenly spaced"):
+        trail_density_grid(np.array([0.0, 1.0, 3.0]), shifts, blur, s)
 
 
 def pixel_trail_quadrature(cx, cy, blur, sigma, n) -> np.ndarray:

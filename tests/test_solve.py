@@ -126,6 +126,16 @@ def test_pattern_database_round_trip(hipparcos, tmp_path):
         np.testing.assert_allclose(seps, ref, atol=1e-12)
         c = back.candidates(seps + 1e-5, 2e-5)
         assert len(c) >= 1 and any(np.array_equal(back.quads[k], row) for k in c)
+    # unit_vectors: any pattern or verification star's, from the catalog; others refused
+    some = np.concatenate([back.ids[::97], back.verify_ids[::89]])
+    np.testing.assert_allclose(
+        back.unit_vectors(some),
+        hipparcos.unit_vectors_at(back.epoch, np.array([pos[int(h)] for h in some])),
+        rtol=0, atol=1e-15)
+    stranger = next(int(h) for h in hipparcos.ids
+                    if h not in set(back.ids.tolist()) | set(back.verify_ids.tolist()))
+    with pytest.raises(Exception, match="not in the database"):
+        back.unit_vectors([int(back.ids[0]), stranger])
     (tmp_path / "bad.npz").write_bytes(b"not a database")
     with pytest.raises(Exception, match="unreadable"):
         load_pattern_database(tmp_path / "bad.npz")
