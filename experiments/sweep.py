@@ -161,6 +161,17 @@ def _check_task_count(grid: Grid, chunk_frames: int) -> None:
 _WARM_MODULE = "starsmear.experiments.worker_warmup"
 ONE_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
+#: The environment of local worker processes beyond one thread each.  A Dask task runs in
+#: the worker's thread pool, and glibc gives that thread its own malloc arena, made of
+#: heaps of at most 64 MiB that are unmapped as soon as they are empty: a frame's 8 MiB
+#: temporaries were then mapped again page by page, 2,400-6,700 page faults and 10-60 %
+#: more CPU per frame than in a plain process (measured with ``getrusage`` around
+#: ``render_chunk``, the 2 x 2 runs varying with which arena the thread got).  One arena
+#: (the main heap, whose thresholds :func:`experiments.runner._tune_allocator` raises)
+#: removes them; glibc reads it when a process starts, so it is set for the forkserver and
+#: for spawned workers.
+WORKER_ENVIRON = {"MALLOC_ARENA_MAX": "1"}
+
 
 def start_warm_forkserver() -> bool:
     """Start the forkserver that the local workers are forked from, warm.
@@ -179,8 +190,9 @@ def start_warm_forkserver() -> bool:
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return False
     multiprocessing.get_context("forkserver").set_forkserver_preload([_WARM_MODULE])
-    saved = {k: os.environ.get(k) for k in ONE_THREAD_VARS}
+    saved = {k: os.environ.get(k) for k in (*ONE_THREAD_VARS, *WORKER_ENVIRON)}
     os.environ.update({k: "1" for k in ONE_THREAD_VARS})
+    os.environ.update(WORKER_ENVIRON)
     try:
         with _sigint_ignored():  # the server, and every worker forked from it, ignores Ctrl-C
             forkserver.ensure_running()
@@ -398,7 +410,9 @@ def _run_on_dask(func, missing: list, pdir: Path, bar: Progress, *, args_of, nam
     from dask.distributed import as_completed
 
     # the method is read whenever a nanny starts a worker process, also when it restarts a lost one
-    with dask.config.set({"distributed.worker.multiprocessing-method": start_method}):
+    with dask.config.set({"distributed.worker.multiprocessing-method": start_method,
+                          **{f"distributed.nanny.pre-spawn-environ.{k}": v
+                             for k, v in WORKER_ENVIRON.items()}}):
         client, cluster = _client(workers, scheduler, spawned=start_method == "spawn")
         try:
             futures = {client.submit(func, *args_of(t), key=f"{key_prefix}-{name_of(t)}",

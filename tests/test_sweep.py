@@ -99,28 +99,32 @@ def test_resume_after_sigkill_matches_uninterrupted(tmp_path, workers):
 
 def test_local_workers_are_forked_warm(tmp_path):
     """The forkserver behind the local workers has imported and run the extractors, with
-    one BLAS/OpenMP thread, and leaves this process's environment as it was."""
+    one BLAS/OpenMP thread and one malloc arena, and leaves this process's environment as
+    it was."""
     script = tmp_path / "probe.py"
     script.write_text(
         "import multiprocessing, os, sys\n"
         "from starsmear.experiments.sweep import start_warm_forkserver\n\n"
         "def probe(q):\n"
         "    q.put(('starsmear.extract.mlfit' in sys.modules, os.environ.get('OMP_NUM_THREADS'),\n"
+        "           os.environ.get('MALLOC_ARENA_MAX'),\n"
         "           sys.modules['starsmear.experiments.worker_warmup'].WARM))\n\n"
         "if __name__ == '__main__':\n"
         "    os.environ['OMP_NUM_THREADS'] = '4'\n"
+        "    os.environ.pop('MALLOC_ARENA_MAX', None)\n"
         "    assert start_warm_forkserver()\n"
         "    ctx = multiprocessing.get_context('forkserver')\n"
         "    q = ctx.Queue()\n"
         "    p = ctx.Process(target=probe, args=(q,))\n"
         "    p.start()\n"
-        "    print(*q.get(timeout=120), os.environ['OMP_NUM_THREADS'], 'starsmear.extract.mlfit' in sys.modules)\n"
+        "    print(*q.get(timeout=120), os.environ['OMP_NUM_THREADS'],\n"
+        "          os.environ.get('MALLOC_ARENA_MAX', '-'), 'starsmear.extract.mlfit' in sys.modules)\n"
         "    p.join()\n")
     r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=180,
                        cwd=Path(__file__).resolve().parents[1])
     assert r.returncode == 0, r.stderr
     # child: extractors loaded before its first task, one thread; parent: untouched, not loaded
-    assert r.stdout.split() == ["True", "1", "True", "4", "False"]
+    assert r.stdout.split() == ["True", "1", "1", "True", "4", "-", "False"]
 
 
 def _free_port() -> int:
