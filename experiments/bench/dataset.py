@@ -64,6 +64,18 @@ def _run(frames: int, workers: int, cluster: bool, out: Path, seed: int) -> floa
     return time.perf_counter() - t0  # wall time: the worker processes' CPU is not the point
 
 
+def _fs_type(path: str) -> str:
+    """The file system type of ``path`` from /proc/mounts (Linux), or 'unknown'."""
+    try:
+        mounts = [ln.split()[1:3] for ln in Path("/proc/mounts").read_text().splitlines()]
+    except OSError:
+        return "unknown"
+    real = os.path.realpath(path)
+    best = max((m for m in mounts if real == m[0] or real.startswith(m[0].rstrip("/") + "/")),
+               key=lambda m: len(m[0]), default=None)
+    return best[1] if best else "unknown"
+
+
 def run_section(opts: BenchOptions, sensor=None) -> list[Table]:
     from .sweep import task_overhead_s
 
@@ -115,5 +127,9 @@ def run_section(opts: BenchOptions, sensor=None) -> list[Table]:
     tables.insert(0, Table(title="Datasets: render --frames N on 1 vs 2 workers (fresh "
                                  "processes)", columns=(), rows=(), notes=(
         f"Load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (other "
-        "work on the machine takes from the second worker first).",)))
+        "work on the machine takes from the second worker first).",
+        f"Frames written under {tempfile.gettempdir()} ({_fs_type(tempfile.gettempdir())}; "
+        "the folder is TMPDIR's): 2,000 frames are ~4 GB of FITS per configuration, and on "
+        "a disk the run can be bound by its writes, not by the CPU (TMPDIR=/dev/shm "
+        "measures the CPU scaling).",)))
     return tables
