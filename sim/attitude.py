@@ -148,37 +148,42 @@ class AngularMotion:
                 + self.jitter_amp_rad * w * np.cos(w * t + self.jitter_phase_rad))
 
 
-@njit(cache=True, fastmath=False)
-def _rotated(C_ref, w, t, out):
-    """Compiled: ``out[i] = R(-w t[i]) @ C_ref``, R(v) the rotation by the rotation vector v.
+@njit(cache=True, fastmath=False, inline="always")
+def rotated_row_major(C_ref, vx, vy, vz, out, i):
+    """Compiled: ``out[i] = R(v) @ C_ref``, R(v) the rotation by the rotation vector v.
 
     Rodrigues' formula R = I + a [v x] + b [v x]^2 with a = sin(th) / th and
     b = (1 - cos th) / th^2 = 2 sin^2(th / 2) / th^2 (no cancellation), their
     Taylor series below th = 1e-4 (error < 1e-17).
     """
+    th2 = vx * vx + vy * vy + vz * vz
+    th = math.sqrt(th2)
+    if th < 1e-4:
+        a = 1.0 - th2 / 6.0 * (1.0 - th2 / 20.0)
+        b = 0.5 - th2 / 24.0 * (1.0 - th2 / 30.0)
+    else:
+        a = math.sin(th) / th
+        h = math.sin(0.5 * th) / th
+        b = 2.0 * h * h
+    # R = I + a K + b K^2 with K = [v x]; K^2 = v v^T - th^2 I
+    R00 = 1.0 + b * (vx * vx - th2)
+    R11 = 1.0 + b * (vy * vy - th2)
+    R22 = 1.0 + b * (vz * vz - th2)
+    R01, R10 = b * vx * vy - a * vz, b * vx * vy + a * vz
+    R02, R20 = b * vx * vz + a * vy, b * vx * vz - a * vy
+    R12, R21 = b * vy * vz - a * vx, b * vy * vz + a * vx
+    for j in range(3):
+        c0, c1, c2 = C_ref[0, j], C_ref[1, j], C_ref[2, j]
+        out[i, 0, j] = R00 * c0 + R01 * c1 + R02 * c2
+        out[i, 1, j] = R10 * c0 + R11 * c1 + R12 * c2
+        out[i, 2, j] = R20 * c0 + R21 * c1 + R22 * c2
+
+
+@njit(cache=True, fastmath=False)
+def _rotated(C_ref, w, t, out):
+    """Compiled: ``out[i] = R(-w t[i]) @ C_ref`` (:func:`rotated_row_major`)."""
     for i in range(t.shape[0]):
-        vx, vy, vz = -w[0] * t[i], -w[1] * t[i], -w[2] * t[i]
-        th2 = vx * vx + vy * vy + vz * vz
-        th = math.sqrt(th2)
-        if th < 1e-4:
-            a = 1.0 - th2 / 6.0 * (1.0 - th2 / 20.0)
-            b = 0.5 - th2 / 24.0 * (1.0 - th2 / 30.0)
-        else:
-            a = math.sin(th) / th
-            h = math.sin(0.5 * th) / th
-            b = 2.0 * h * h
-        # R = I + a K + b K^2 with K = [v x]; K^2 = v v^T - th^2 I
-        R00 = 1.0 + b * (vx * vx - th2)
-        R11 = 1.0 + b * (vy * vy - th2)
-        R22 = 1.0 + b * (vz * vz - th2)
-        R01, R10 = b * vx * vy - a * vz, b * vx * vy + a * vz
-        R02, R20 = b * vx * vz + a * vy, b * vx * vz - a * vy
-        R12, R21 = b * vy * vz - a * vx, b * vy * vz + a * vx
-        for j in range(3):
-            c0, c1, c2 = C_ref[0, j], C_ref[1, j], C_ref[2, j]
-            out[i, 0, j] = R00 * c0 + R01 * c1 + R02 * c2
-            out[i, 1, j] = R10 * c0 + R11 * c1 + R12 * c2
-            out[i, 2, j] = R20 * c0 + R21 * c1 + R22 * c2
+        rotated_row_major(C_ref, -w[0] * t[i], -w[1] * t[i], -w[2] * t[i], out, i)
 
 
 @njit(cache=True, fastmath=False)

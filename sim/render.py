@@ -30,7 +30,14 @@ from .noise import DetectorEffects, pixel_variance
 from .photometry import electron_rate
 from .scene import Scene, scene_sensor
 from .sensor import Sensor
-from .smear import accumulate, draw_paths, positions, sample_paths
+from .smear import (
+    accumulate,
+    draw_paths,
+    positions,
+    positions_about,
+    positions_each,
+    sample_paths,
+)
 
 __all__ = ["render", "StarSignal", "star_signal", "star_truth", "normalize_rng"]
 
@@ -141,15 +148,11 @@ def _truth(scene: Scene, sensor: Sensor, idx, u, flux, peak) -> np.ndarray:
     t_mid = np.zeros(n)
     if tr > 0:
         for _ in range(3):
-            xs, ys = _positions_at(u, C, m, sensor, t_mid)
+            xs, ys = positions_each(u, C, m, sensor, t_mid)
             t_mid = (ys - sensor.cy_px) * tr
     q = np.linspace(-0.5, 0.5, 65) * T
-    X = np.empty((n, 65))
-    Y = np.empty((n, 65))
     if tr > 0:  # every star at its own 65 instants, in one pass
-        t_all = (t_mid[:, None] + q[None, :]).reshape(-1)
-        X, Y = _positions_at(np.repeat(u, len(q), axis=0), C, m, sensor, t_all)
-        X, Y = X.reshape(n, len(q)), Y.reshape(n, len(q))
+        X, Y = positions_about(u, C, m, sensor, t_mid, q)
     else:
         X, Y = positions(u, C, m, sensor, q)
     ra, dec = unit_to_radec(stars.u_icrs[idx])
@@ -176,13 +179,6 @@ def _truth(scene: Scene, sensor: Sensor, idx, u, flux, peak) -> np.ndarray:
     out["ANGLE_DEG"] = np.degrees(np.arctan2(out["Y_END"] - out["Y_START"],
                                              out["X_END"] - out["X_START"]))
     return out
-
-
-def _positions_at(u, C, motion, sensor, t_each):
-    """Position of star i at its own time t_each[i]."""
-    Cs = propagate(C, motion, np.asarray(t_each, dtype=float))  # (n, 3, 3)
-    from .camera import project
-    return project(sensor, np.einsum("nij,nj->ni", Cs, u))
 
 
 def _attitudes(scene: Scene):

@@ -31,12 +31,12 @@ import numpy as np
 from numba import njit
 from scipy.special import ndtr
 
-from .attitude import AngularMotion, propagate
-from .camera import project_rotated
+from .attitude import AngularMotion, propagate, rotated_row_major
+from .camera import camera_constants, pixel, project, project_rotated
 from .psf import pixel_gaussian
 from .sensor import Sensor
 
-__all__ = ["Paths", "positions", "sample_paths", "substep_times", "substep_count", "path_substeps",
+__all__ = ["Paths", "positions", "positions_each", "positions_about", "sample_paths", "substep_times", "substep_count", "path_substeps",
            "draw_paths", "accumulate", "fast_ndtr", "profiles", "profile_table", "table_reach_px",
            "PHASES", "NSIGMA"]
 
@@ -67,6 +67,79 @@ def positions(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion, sens
     """Pixel positions (n, len(t)) of ICRS unit vectors at times ``t_s``."""
     t_s = np.atleast_1d(np.asarray(t_s, dtype=float))
     return project_rotated(sensor, u_icrs, propagate(C_mid, motion, t_s))
+
+
+def positions_each(u_icrs: np.ndarray, C_mid: np.ndarray, motion, sensor: Sensor,
+                   t_each: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel positions of star i at its own times ``t_each[i]`` ((n,) or (n, m) s).
+
+    The numbers of ``project(sensor, propagate(C_mid, motion, t)[i] @ u[i])``; at a
+    constant rate in one compiled pass (Rodrigues' rotation of each instant, the
+    rotated direction and its pixel, no (n m, 3, 3) array of attitudes).
+    """
+    u = np.ascontiguousarray(np.reshape(u_icrs, (-1, 3)), dtype=float)
+    t = np.asarray(t_each, dtype=float)
+    t2 = np.ascontiguousarray(t.reshape(len(u), -1))
+    if motion.is_constant:
+        x, y = np.empty(t2.shape), np.empty(t2.shape)
+        _positions_each(u, np.ascontiguousarray(C_mid, dtype=float),
+                        np.ascontiguousarray(motion.rate_rad_s, dtype=float), t2,
+                        camera_constants(sensor), x, y)
+    else:
+        Cs = propagate(C_mid, motion, t2.reshape(-1))
+        x, y = project(sensor, np.einsum("nij,nj->ni", Cs,
+                                         np.repeat(u, t2.shape[1], axis=0)))
+    return x.reshape(t.shape), y.reshape(t.shape)
+
+
+def positions_about(u_icrs: np.ndarray, C_mid: np.ndarray, motion, sensor: Sensor,
+                    t_mid: np.ndarray, offsets_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel positions (n, m) of star i at the instants ``t_mid[i] + offsets_s[j]``.
+
+    :func:`positions_each` of those instants.  At a constant rate the rotations about
+    one axis compose, R(-w (t + q)) = R(-w q) R(-w t): each star's direction is turned to
+    its own ``t_mid`` once and then by the m rotations of the offsets, shared by every
+    star (m + n Rodrigues rotations instead of n m; the directions differ from
+    :func:`positions_each`'s by rounding, ~1e-16, i.e. ~1e-12 px).
+    """
+    u = np.ascontiguousarray(np.reshape(u_icrs, (-1, 3)), dtype=float)
+    t = np.ascontiguousarray(np.reshape(t_mid, -1), dtype=float)
+    q = np.ascontiguousarray(np.reshape(offsets_s, -1), dtype=float)
+    if not motion.is_constant:
+        return positions_each(u, C_mid, motion, sensor, t[:, None] + q[None, :])
+    Cs = propagate(C_mid, motion, t)                        # (n, 3, 3)
+    s = np.einsum("nij,nj->ni", Cs, u)                      # each star at its own t_mid
+    Rq = propagate(np.eye(3), motion, q)                    # (m, 3, 3): R(-w q_j)
+    x, y = np.empty((len(u), len(q))), np.empty((len(u), len(q)))
+    _rotate_project(np.ascontiguousarray(s), np.ascontiguousarray(Rq), camera_constants(sensor),
+                    x, y)
+    return x, y
+
+
+@njit(cache=True, fastmath=False)
+def _rotate_project(s, R, cam, x, y):
+    for i in range(s.shape[0]):
+        s0, s1, s2 = s[i, 0], s[i, 1], s[i, 2]
+        for j in range(R.shape[0]):
+            sx = R[j, 0, 0] * s0 + R[j, 0, 1] * s1 + R[j, 0, 2] * s2
+            sy = R[j, 1, 0] * s0 + R[j, 1, 1] * s1 + R[j, 1, 2] * s2
+            sz = R[j, 2, 0] * s0 + R[j, 2, 1] * s1 + R[j, 2, 2] * s2
+            x[i, j], y[i, j] = pixel(sx, sy, sz, cam)
+
+
+@njit(cache=True, fastmath=False)
+def _positions_each(u, C, w, t, cam, x, y):
+    M = np.empty((1, 3, 3))
+    for i in range(t.shape[0]):
+        u0, u1, u2 = u[i, 0], u[i, 1], u[i, 2]
+        for j in range(t.shape[1]):
+            rotated_row_major(C, -w[0] * t[i, j], -w[1] * t[i, j], -w[2] * t[i, j], M, 0)
+            # in numpy einsum's order ("nij,nj->ni": terms 0 and 2, then 1), so the
+            # same bits as the propagate + einsum path
+            sx = (M[0, 0, 0] * u0 + M[0, 0, 2] * u2) + M[0, 0, 1] * u1
+            sy = (M[0, 1, 0] * u0 + M[0, 1, 2] * u2) + M[0, 1, 1] * u1
+            sz = (M[0, 2, 0] * u0 + M[0, 2, 2] * u2) + M[0, 2, 1] * u1
+            x[i, j], y[i, j] = pixel(sx, sy, sz, cam)
 
 
 def substep_count(longest_px: float, sensor: Sensor, *, max_step_px: float | None = None) -> int:

@@ -123,3 +123,33 @@ def test_same_seed_same_bytes():
     a, b = render(sc, s, rng=42).pixels, render(sc, s, rng=42).pixels
     assert a.tobytes() == b.tobytes()
     assert render(sc, s, rng=43).pixels.tobytes() != a.tobytes()
+
+
+@pytest.mark.parametrize("motion", [
+    AngularMotion.constant(np.radians([3.0, -2.0, 4.0])),
+    AngularMotion.constant(np.zeros(3)),
+    AngularMotion(rate_rad_s=np.radians([2.0, 0.0, 1.0]), accel_rad_s2=np.radians([5.0, 1.0, 0.0])),
+])
+def test_positions_at_each_stars_instants(motion):
+    """positions_each / positions_about (each star at its own instants, the rolling shutter's
+    truth) against the attitude of each instant (sim.attitude.propagate) and the camera
+    (sim.camera.project), one star and instant at a time; astropy-free, independent path."""
+    from starsmear.sim.attitude import attitude_from_radec_roll, propagate
+    from starsmear.sim.camera import project, unproject
+    from starsmear.sim.smear import positions_about, positions_each
+
+    sensor = Sensor()
+    rng = np.random.default_rng(3)
+    C = attitude_from_radec_roll(1.1, 0.4, 0.3)
+    u = unproject(sensor, rng.uniform(0, 1023, 40), rng.uniform(0, 1023, 40)) @ C  # ICRS
+    t = rng.uniform(-2e-3, 2e-3, 40)
+    q = np.linspace(-0.025, 0.025, 9)
+    x1, y1 = positions_each(u, C, motion, sensor, t)
+    x2, y2 = positions_about(u, C, motion, sensor, t, q)
+    assert x2.shape == (40, 9)
+    for i in range(40):
+        xr, yr = project(sensor, propagate(C, motion, np.array([t[i]]))[0] @ u[i])
+        assert abs(x1[i] - xr) < 1e-9 and abs(y1[i] - yr) < 1e-9
+        for j in (0, 4, 8):
+            xr, yr = project(sensor, propagate(C, motion, np.array([t[i] + q[j]]))[0] @ u[i])
+            assert abs(x2[i, j] - xr) < 1e-9 and abs(y2[i, j] - yr) < 1e-9
