@@ -163,16 +163,23 @@ def write_fits(frame: Frame, path: str | Path) -> None:
         write_fits_astropy(frame, path)
         return
     before, after = _primary_layout(pixels.dtype.str, pixels.shape)
+    big = pixels.dtype.newbyteorder(">")
     if pixels.dtype.kind == "u":  # stored signed with BZERO = 2^(bits - 1), as astropy does
-        pixels = pixels ^ pixels.dtype.type(1 << (8 * pixels.dtype.itemsize - 1))
+        # the flip of the top bit and the byte swap in one pass (one copy of the frame)
+        flipped = np.empty(pixels.shape, big)
+        np.bitwise_xor(pixels, pixels.dtype.type(1 << (8 * pixels.dtype.itemsize - 1)),
+                       out=flipped)
+        pixels = flipped
+    else:
+        pixels = pixels.astype(big, copy=False)
     head, naxis2_at, naxis2_comment = _truth_layout()
     naxis2 = fits.Card("NAXIS2", len(truth), naxis2_comment).image.encode("ascii")
     parts = [_header_block(before + _primary_text(frame) + after),
-             _data_block(pixels.astype(pixels.dtype.newbyteorder(">"), copy=False)),
+             *_data_block(pixels),
              head[:naxis2_at] + naxis2 + head[naxis2_at + 80:],
-             _data_block(truth.astype(TRUTH_DTYPE.newbyteorder(">"))),
+             *_data_block(truth.astype(TRUTH_DTYPE.newbyteorder(">"))),
              _attitude_header(),
-             _data_block(frame.attitudes.astype(">f8"))]
+             *_data_block(frame.attitudes.astype(">f8"))]
     with open(path, "wb") as fh:
         for part in parts:
             fh.write(part)
@@ -183,9 +190,10 @@ def _header_block(cards: str) -> bytes:
     return (text + " " * (-len(text) % 2880)).encode("ascii")
 
 
-def _data_block(a: np.ndarray) -> bytes:
-    b = a.tobytes()
-    return b + bytes(-len(b) % 2880)
+def _data_block(a: np.ndarray) -> tuple:
+    """The array's bytes (a view, not a copy) and the zeros that pad them to 2880 bytes."""
+    a = np.ascontiguousarray(a)
+    return memoryview(a.reshape(-1).view(np.uint8)), bytes(-a.nbytes % 2880)
 
 
 def _headers_of(hdus: list) -> list[str]:
