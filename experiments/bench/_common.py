@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
-__all__ = ["BenchOptions", "Table", "median_time", "omega", "catalog_scene", "ms"]
+__all__ = ["BenchOptions", "Table", "median_time", "omega", "catalog_scene", "ms", "fs_type"]
 
 #: the rate axis of every benchmark scene: 30 deg from +x towards +y (as the sweeps)
 RATE_AXIS_RAD = math.radians(30.0)
@@ -186,3 +188,14 @@ def cost_fits(configs, frames, times) -> tuple[list, tuple]:
         rows.append((label, icpt, 1e3 * slope))
     return fits, tuple(rows)
 
+
+def fs_type(path: str) -> str:
+    """The file system type of ``path`` from /proc/mounts (Linux), or 'unknown'."""
+    try:
+        mounts = [ln.split()[1:3] for ln in Path("/proc/mounts").read_text().splitlines()]
+    except OSError:
+        return "unknown"
+    real = os.path.realpath(path)
+    best = max((m for m in mounts if real == m[0] or real.startswith(m[0].rstrip("/") + "/")),
+               key=lambda m: len(m[0]), default=None)
+    return best[1] if best else "unknown"

@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 from ..sweep import ONE_THREAD_VARS
-from ._common import TIMING_FORMATS, BenchOptions, Table, cost_fits, timing_rows
+from ._common import TIMING_FORMATS, BenchOptions, Table, cost_fits, fs_type, timing_rows
 from .frames import ours_command
 
 log = logging.getLogger(__name__)
@@ -62,18 +62,6 @@ def _run(frames: int, workers: int, cluster: bool, out: Path, seed: int) -> floa
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True, env={**os.environ, **_ONE_THREAD})
     return time.perf_counter() - t0  # wall time: the worker processes' CPU is not the point
-
-
-def _fs_type(path: str) -> str:
-    """The file system type of ``path`` from /proc/mounts (Linux), or 'unknown'."""
-    try:
-        mounts = [ln.split()[1:3] for ln in Path("/proc/mounts").read_text().splitlines()]
-    except OSError:
-        return "unknown"
-    real = os.path.realpath(path)
-    best = max((m for m in mounts if real == m[0] or real.startswith(m[0].rstrip("/") + "/")),
-               key=lambda m: len(m[0]), default=None)
-    return best[1] if best else "unknown"
 
 
 def run_section(opts: BenchOptions, sensor=None) -> list[Table]:
@@ -128,7 +116,7 @@ def run_section(opts: BenchOptions, sensor=None) -> list[Table]:
                                  "processes)", columns=(), rows=(), notes=(
         f"Load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (other "
         "work on the machine takes from the second worker first).",
-        f"Frames written under {tempfile.gettempdir()} ({_fs_type(tempfile.gettempdir())}; "
+        f"Frames written under {tempfile.gettempdir()} ({fs_type(tempfile.gettempdir())}; "
         "the folder is TMPDIR's): 2,000 frames are ~4 GB of FITS per configuration, and on "
         "a disk the run can be bound by its writes, not by the CPU (TMPDIR=/dev/shm "
         "measures the CPU scaling).",)))

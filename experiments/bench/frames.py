@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from ..sweep import ONE_THREAD_VARS
-from ._common import BenchOptions, Table, median_time
+from ._common import BenchOptions, Table, fs_type, median_time
 
 log = logging.getLogger(__name__)
 
@@ -147,7 +147,10 @@ def run_section(opts: BenchOptions, sensor) -> list[Table]:
              f"t{SIZES[0]}) / {SIZES[1] - SIZES[0]} of the medians of {repeats} fresh "
              "processes each, in wall time and in CPU time (user + system of the process: "
              "what one core spends, whatever else the machine runs). Load average at the "
-             f"end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores."]
+             f"end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores.",
+             f"Our frames are written under {tempfile.gettempdir()} "
+             f"({fs_type(tempfile.gettempdir())}, TMPDIR's folder; LOST keeps its images in "
+             "memory): on a disk the file system's CPU time counts in ours."]
     if lost is not None:
         l10, l50, ls = _slope(theirs, 0)
         _, _, lcs = _slope(theirs, 1)
