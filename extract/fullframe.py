@@ -75,8 +75,9 @@ float32).
 The template is the same for the whole frame (the boresight streak of the
 context, ``ctx.blur_px`` of shape (2,)); rotation about the boresight makes
 streaks vary over the field and is not handled (known limitation).  The
-filter tables are built at the first frame of a new streak vector (10-50 ms
-at 3-10 deg/s, reported by the bench) and cached.  The result is the
+filter tables are built at the first frame of a new streak vector (2-4 ms at
+3-10 deg/s: eq (4) on the phase grid compiled, half the phases mirrored; reported by
+the bench) and cached.  The result is the
 extractors' structured array (:data:`extract.detections.DETECTION_DTYPE`),
 one row per detection, in frame pixels.
 :func:`extract.matching.match_truth` scores detections against a frame's
