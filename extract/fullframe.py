@@ -74,12 +74,10 @@ float32).
 
 The template is the same for the whole frame (the boresight streak of the
 context, ``ctx.blur_px`` of shape (2,)); rotation about the boresight makes
-streaks vary over the field and is not handled (known limitation).  The
-filter tables are built at the first frame of a new streak vector (2-4 ms at
-3-10 deg/s: eq (4) on the phase grid compiled, half the phases mirrored; reported by
-the bench) and cached.  The result is the
-extractors' structured array (:data:`extract.detections.DETECTION_DTYPE`),
-one row per detection, in frame pixels.
+streaks vary over the field and is not handled (known limitation).  The filter
+tables are built at the first frame of a new streak vector (2-4 ms at 3-10 deg/s,
+reported by the bench) and cached.  The result is the extractors' structured array
+(:data:`extract.detections.DETECTION_DTYPE`), one row per detection, in frame pixels.
 :func:`extract.matching.match_truth` scores detections against a frame's
 truth (recall of guide stars, false alarms).
 """
@@ -327,18 +325,15 @@ def _filters(bx: float, by: float, sigma_px: float, half_px: int):
     k /= np.sqrt(np.sum(k.astype(np.float64) ** 2)).astype(np.float32)
     K = k.shape[0]
     h = K // 2
-    c0 = np.arange(-h, h + 1, dtype=float)
-    dx0, dy0 = np.meshgrid(c0, c0)
+    dx0, dy0 = np.meshgrid(*(2 * [np.arange(-h, h + 1, dtype=float)]))
     gnorm = math.sqrt(float(np.sum(trail_density(dx0, dy0, blur, sigma_px) ** 2)))
-    M = 3 * K - 2
-    cg = np.arange(M, dtype=float) - (M // 2)
+    cg = np.arange(3 * K - 2, dtype=float) - (3 * K - 2) // 2
     ph = (np.arange(_PHASES) + 0.5) / _PHASES - 0.5
     E = max(K - 1, half_px)
     # the phases are symmetric (ph[P - 1 - i] = -ph[i]) and so are the streak and the
     # kernel about their middles: the response at phase -ph is that at +ph turned by
     # 180 degrees, so half the table (j P + i < P^2 / 2) is correlated, the rest mirrored
-    half = _PHASES * _PHASES // 2
-    jj, ii = np.divmod(np.arange(half), _PHASES)
+    jj, ii = np.divmod(np.arange(_PHASES * _PHASES // 2), _PHASES)
     g = (trail_density_grid(cg, np.stack([ph[ii], ph[jj]], axis=1), blur, sigma_px)
          / gnorm).astype(np.float32)
     resp = np.zeros((_PHASES, _PHASES, 2 * E + 1, 2 * E + 1), np.float32)
