@@ -222,7 +222,7 @@ def render_frames(job: FrameJob, *, workers: int | None = 1, scheduler: str | No
                                                                       Cs[tk[0]:tk[1]]),
                       name_of=_task_name, key_prefix=f"render-{job.fingerprint()}",
                       workers=workers, scheduler=scheduler, progress=progress, label="render",
-                      force_cluster=force_cluster, warm_workers=warm_workers)
+                      force_cluster=force_cluster, warm_workers=warm_workers, warm="render")
         rows = []
         for tk in tasks:
             rows.extend(json.loads((pdir / f"{_task_name(tk)}.json").read_text()))

@@ -173,11 +173,12 @@ ONE_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
 WORKER_ENVIRON = {"MALLOC_ARENA_MAX": "1"}
 
 
-def start_warm_forkserver() -> bool:
+def start_warm_forkserver(warm: str = "all") -> bool:
     """Start the forkserver that the local workers are forked from, warm.
 
     The server imports :mod:`experiments.worker_warmup` (everything a task
-    needs, plus one frame through every method) while this process goes on
+    needs, plus one frame through every method; ``warm="render"``: the whole-frame
+    renderer only, for ``render --frames``) while this process goes on
     with its own start-up; every local worker is then forked from it ready to
     work.  It gets one BLAS/OpenMP/numba thread, as Dask gives a spawned
     worker.  Returns False where the platform has no forkserver (the workers
@@ -190,9 +191,10 @@ def start_warm_forkserver() -> bool:
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return False
     multiprocessing.get_context("forkserver").set_forkserver_preload([_WARM_MODULE])
-    saved = {k: os.environ.get(k) for k in (*ONE_THREAD_VARS, *WORKER_ENVIRON)}
+    saved = {k: os.environ.get(k) for k in (*ONE_THREAD_VARS, *WORKER_ENVIRON, "STARSMEAR_WARM")}
     os.environ.update({k: "1" for k in ONE_THREAD_VARS})
     os.environ.update(WORKER_ENVIRON)
+    os.environ["STARSMEAR_WARM"] = warm
     try:
         with _sigint_ignored():  # the server, and every worker forked from it, ignores Ctrl-C
             forkserver.ensure_running()
@@ -360,7 +362,8 @@ def _run_tasks(grid: Grid, results: Path, pdir: Path, tasks: list, *, workers, s
 
 def run_task_list(func, tasks: list, pdir: Path, *, args_of, name_of, key_prefix: str,
                   weight=None, workers: int | None, scheduler: str | None, progress, label: str,
-                  force_cluster: bool = False, warm_workers: bool = True) -> None:
+                  force_cluster: bool = False, warm_workers: bool = True,
+                  warm: str = "all") -> None:
     """Run ``func(*args_of(task))`` for every task without a finished part, locally or on
     Dask, writing each result (a JSON list) atomically to ``pdir/<name_of(task)>.json`` as
     soon as it arrives (the resumable machinery of sweeps, shared with ``render --frames``).
@@ -381,7 +384,8 @@ def run_task_list(func, tasks: list, pdir: Path, *, args_of, name_of, key_prefix
     # local workers are forked from a warm forkserver, started now so that its imports
     # overlap ours (experiments/worker_warmup.py); Dask's default is to spawn them cold
     start_method = "spawn"
-    if missing and warm_workers and not in_process and scheduler is None and start_warm_forkserver():
+    if (missing and warm_workers and not in_process and scheduler is None
+            and start_warm_forkserver(warm)):
         start_method = "forkserver"
     bar = Progress(len(tasks), label, done=len(tasks) - len(missing),
                    force=bool(progress))

@@ -19,16 +19,22 @@ what they need when their first task runs.
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import asdict
 
 log = logging.getLogger(__name__)
 
 
-def warm_up() -> bool:
-    """Import the workers' modules and run one 1-frame task of every method."""
+def warm_up(what: str = "all") -> bool:
+    """Import the workers' modules and run one 1-frame task of every method (``what`` =
+    "all"), or only the whole-frame renderer's path (``what`` = "render": the workers of
+    ``render --frames``, which never extract)."""
     try:
         import distributed  # noqa: F401  (what a worker process imports first)
 
+        if what == "render":
+            _warm_render()
+            return True
         from ..extract.registry import METHODS
         from .grid import Grid
         from .runner import run_chunk
@@ -48,8 +54,6 @@ def warm_up() -> bool:
 def _warm_render() -> None:
     """The whole-frame path of ``render --frames`` workers: the catalog and its KD-tree,
     one small smeared frame and its FITS bytes (to the null device)."""
-    import os
-
     import numpy as np
 
     from ..sim.attitude import AngularMotion
@@ -66,4 +70,4 @@ def _warm_render() -> None:
     write_fits(render(scene, sensor, rng=0), os.devnull)
 
 
-WARM = warm_up()
+WARM = warm_up(os.environ.get("STARSMEAR_WARM", "all"))

@@ -127,6 +127,22 @@ def test_local_workers_are_forked_warm(tmp_path):
     assert r.stdout.split() == ["True", "1", "1", "True", "4", "-", "False"]
 
 
+def test_render_workers_warm_only_the_renderer():
+    """render --frames forks its workers from a forkserver warmed with the renderer alone
+    (start_warm_forkserver(warm="render")): the renderer and the FITS writer are loaded,
+    the extractors are not."""
+    code = ("import sys, starsmear.experiments.worker_warmup as w\n"
+            "print(w.WARM, 'starsmear.extract.mlfit' in sys.modules,\n"
+            "      'starsmear.sim.render' in sys.modules, 'starsmear.sim.fitsio' in sys.modules)\n")
+    out = []
+    for what in ("render", "all"):
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           timeout=180, env={**os.environ, "STARSMEAR_WARM": what})
+        assert r.returncode == 0, r.stderr
+        out.append(r.stdout.split())
+    assert out == [["True", "False", "True", "True"], ["True", "True", "True", "True"]]
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
