@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 from .stars import StarTable
@@ -10,11 +11,14 @@ __all__ = ["load_catalog"]
 
 
 def load_catalog(path: str | Path | None = None) -> StarTable:
-    """Hipparcos-2 when ``path`` is None; a ``hip2.dat`` by that name; else a user CSV/ECSV."""
-    if path is None:
-        from .hipparcos import load_hipparcos
+    """Hipparcos-2 when ``path`` is None; a ``hip2.dat`` by that name; else a user CSV/ECSV.
 
-        return load_hipparcos()
+    The default catalog is read once per process and shared (a :class:`StarTable` is
+    frozen; its KD-tree is built once on it): every default user -- scenes, sweeps, the
+    pattern database's cache key, the solver's positions -- gets the same table.
+    """
+    if path is None:
+        return _default_catalog()
     path = Path(path)
     if path.name.startswith("hip2") and path.suffix == ".dat":
         from .hipparcos import load_hipparcos
@@ -23,3 +27,10 @@ def load_catalog(path: str | Path | None = None) -> StarTable:
     from .user import read_user_catalog
 
     return read_user_catalog(path)
+
+
+@functools.lru_cache(maxsize=1)
+def _default_catalog() -> StarTable:
+    from .hipparcos import load_hipparcos
+
+    return load_hipparcos()

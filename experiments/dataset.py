@@ -133,15 +133,9 @@ def index_row(frame, k: int, path: Path, prof) -> dict:
     return row
 
 
-def _catalog():
-    """The default catalog, loaded once per process (its KD-tree is cached on it)."""
-    from .runner import _catalog as catalog
-
-    return catalog()
-
-
 def render_chunk(job_map: dict, first: int, stop: int, attitudes) -> list[dict]:
     """Render and write frames [first, stop) of the job; their index rows."""
+    from ..catalog.load import load_catalog
     from ..sim.fitsio import write_fits
     from ..sim.render import render
     from ..sim.scene import scene_sequence
@@ -156,7 +150,7 @@ def render_chunk(job_map: dict, first: int, stop: int, attitudes) -> list[dict]:
                             np.radians(job.roll_deg), sensor=sensor,
                             exposure_s=job.exposure_ms * 1e-3, frames=job.frames,
                             interval_s=job.interval_ms * 1e-3, motion=motion, epoch=job.epoch,
-                            catalog=_catalog(), first=first, stop=stop, attitudes=attitudes)
+                            catalog=load_catalog(), first=first, stop=stop, attitudes=attitudes)
     rows = []
     for k, scene in zip(range(first, stop), scenes):
         # frame k's noise: SeedSequence([seed, k]) -- independent streams, reproducible

@@ -34,12 +34,6 @@ def loop_result_columns(grid: Grid) -> list[str]:
 
 
 @lru_cache(maxsize=1)
-def _catalog():
-    from ..catalog.load import load_catalog
-
-    return load_catalog()
-
-
 def sequence_input(grid: Grid, cond: Condition, start: int, stop: int, *, sensor, catalog):
     """Frames [start, stop) of a condition: one sequence from its own pointing."""
     from ..pipeline.frame import FrameData
@@ -72,10 +66,11 @@ def _plain(v):
 
 def run_sequence(grid: Grid, cond_index: int, cond: Condition, start: int, stop: int) -> list:
     """Per-frame, per-method loop records of one sequence (JSON-ready dicts)."""
+    from ..catalog.load import load_catalog
     from ..pipeline.loop import LoopConfig, Tracker, lis_acquisition
 
     sensor = grid.make_sensor()
-    catalog = _catalog()
+    catalog = load_catalog()
     frames = sequence_input(grid, cond, start, stop, sensor=sensor, catalog=catalog)
     n = stop - start
     fail = grid.gyro_fail_frame if grid.gyro_fail_frame >= 0 else n // 2

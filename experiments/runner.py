@@ -34,6 +34,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from ..catalog.load import load_catalog
 from ..core.conventions import DEFAULT_EPOCH, DEFAULT_GUIDE_MAG_RANGE
 from ..core.units import RAD_TO_ARCSEC
 from ..pipeline.frame import FrameData
@@ -74,13 +75,6 @@ def _tune_allocator() -> bool:
         return False
 
 
-@lru_cache(maxsize=2)
-def _catalog():
-    from ..catalog.load import load_catalog
-
-    return load_catalog()
-
-
 @lru_cache(maxsize=8)
 def _twin_start(table: tuple, omega: tuple, t_mid_s: float) -> np.ndarray:
     from .twin import twin_attitude
@@ -103,7 +97,7 @@ def frame_input(grid: Grid, cond: Condition, k: int, *, sensor=None, catalog=Non
     from ..sim.scene import Scene
 
     sensor = sensor or grid.make_sensor()
-    catalog = catalog if catalog is not None else _catalog()
+    catalog = catalog if catalog is not None else load_catalog()
     motion = grid.frame_motion(cond, sensor)  # constant rate, or with a maneuver file's profile
     if grid.atmosphere:  # a ground test: the pointing of experiments.twin
         from .twin import REFERENCE_FRAME

@@ -56,17 +56,17 @@ def _warm_render() -> None:
     one small smeared frame and its FITS bytes (to the null device)."""
     import numpy as np
 
+    from ..catalog.load import load_catalog
     from ..sim.attitude import AngularMotion
     from ..sim.fitsio import write_fits
     from ..sim.render import render
     from ..sim.scene import scene_sequence
     from ..sim.sensor import Sensor
-    from .dataset import _catalog
 
     sensor = Sensor()
     scene = scene_sequence(1.0, 0.5, sensor=sensor, exposure_s=0.05, frames=1, interval_s=0.05,
                            motion=AngularMotion.constant(np.radians([3.0, 0.0, 0.0])),
-                           catalog=_catalog(), max_vmag=4.0)[0]
+                           catalog=load_catalog(), max_vmag=4.0)[0]
     write_fits(render(scene, sensor, rng=0), os.devnull)
 
 

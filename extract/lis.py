@@ -174,12 +174,12 @@ def _rolling_shutter(ident, det, sig, cov, along, sensor: Sensor, sf: StreakFiel
     best = None
     for sgn in (1.0, -1.0):
         xy = np.stack([x, y], axis=1) - sgn * shift
-        _, _, rms = weighted_attitude(unproject(sensor, xy[:, 0], xy[:, 1]), ref, sig[k] * pix)
-        if best is None or rms < best[1]:
-            best = (xy, rms)
-    xy = best[0]
-    C, P, rms = weighted_attitude(unproject(sensor, xy[:, 0], xy[:, 1]), ref, sig[k] * pix,
-                                  xy=xy, cov_px=cov[k], sensor=sensor,
+        b = unproject(sensor, xy[:, 0], xy[:, 1])
+        _, _, rms = weighted_attitude(b, ref, sig[k] * pix)
+        if best is None or rms < best[2]:
+            best = (xy, b, rms)
+    xy, b, _ = best
+    C, P, rms = weighted_attitude(b, ref, sig[k] * pix, xy=xy, cov_px=cov[k], sensor=sensor,
                                   along=None if along is None else along[k])
     return dataclasses.replace(ident, attitude=C, cov_rad2=P,
                                residual_arcsec=math.degrees(rms) * 3600.0)

@@ -248,11 +248,21 @@ def build_pattern_database(catalog: StarTable, fov_deg: float, *, pattern_stars:
     return db
 
 
+def _catalog_key(catalog: StarTable) -> str:
+    """A digest of the catalog's content (ids, positions, magnitudes), computed once per
+    table (it is frozen) and kept on it, like its KD-tree: every memoised lookup needs it."""
+    key = catalog.__dict__.get("_pattern_key")
+    if key is None:
+        h = hashlib.sha1()
+        for a in (catalog.ids, catalog.ra_rad, catalog.dec_rad, catalog.vmag):
+            h.update(np.ascontiguousarray(a).tobytes())
+        key = h.hexdigest()[:12]
+        object.__setattr__(catalog, "_pattern_key", key)
+    return key
+
+
 def _cache_path(catalog: StarTable, fov_deg: float, params: tuple, epoch: str) -> Path:
-    h = hashlib.sha1()
-    for a in (catalog.ids, catalog.ra_rad, catalog.dec_rad, catalog.vmag):
-        h.update(np.ascontiguousarray(a).tobytes())
-    key = h.hexdigest()[:12]
+    key = _catalog_key(catalog)
     p = "-".join(f"{x:g}" for x in params)
     return cache_dir() / f"patterns-v{_DB_VERSION}-{key}-fov{fov_deg:.4f}-{p}-{epoch[:10]}.npz"
 

@@ -160,3 +160,14 @@ def test_malformed_hip2_row_names_the_line(tmp_path):
     p.write_text("".join(src))
     with pytest.raises(StarsmearError, match="line 2"):
         parse_hip2(p)
+
+
+def test_default_catalog_is_read_once_and_shared(hipparcos):
+    """load_catalog() of the default is one shared table per process (scenes, sweeps, the
+    pattern database's key, the solver), with Hipparcos-2's content."""
+    from starsmear.catalog.load import load_catalog
+
+    a = load_catalog()
+    assert load_catalog() is a
+    np.testing.assert_array_equal(a.ids, hipparcos.ids)
+    np.testing.assert_array_equal(a.ra_rad, hipparcos.ra_rad)

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from starsmear.experiments.runner import _catalog
+from starsmear.catalog.load import load_catalog
 from starsmear.extract.context import FrameContext
 from starsmear.extract.detections import FLAG_EDGE
 from starsmear.extract.fullframe import detect_streaks
@@ -50,7 +50,7 @@ def test_recall_and_false_alarms_on_rendered_frames(rate_deg_s):
     a = math.radians(30.0)
     w = math.radians(rate_deg_s) * np.array([math.cos(a), math.sin(a), 0.0])
     sc = Scene.from_pointing(2.0, -0.3, 0.5, sensor=sensor, exposure_s=0.05,
-                             motion=AngularMotion.constant(w), catalog=_catalog())
+                             motion=AngularMotion.constant(w), catalog=load_catalog())
     ctx = FrameContext.from_rate(sensor, omega_rad_s=w, exposure_s=0.05)
     fr = render(sc, sensor, rng=7)  # fixed seed: one reproducible noise frame
     det = detect_streaks(fr.pixels, ctx)

@@ -141,13 +141,13 @@ def omega(rate_deg_s: float, axis_rad: float = RATE_AXIS_RAD) -> np.ndarray:
 def catalog_scene(sensor, rate_deg_s: float, exposure_s: float,
                   pointing: Sequence[float] = (1.0, 0.5, 0.2), *, rate_rad_s=None):
     """The catalog's stars around ``pointing`` (ra, dec, roll in rad), moving at the rate."""
+    from ...catalog.load import load_catalog
     from ...sim.attitude import AngularMotion
     from ...sim.scene import Scene
-    from ..runner import _catalog
 
     w = omega(rate_deg_s) if rate_rad_s is None else np.asarray(rate_rad_s, dtype=float)
     return Scene.from_pointing(*pointing, sensor=sensor, exposure_s=exposure_s,
-                               motion=AngularMotion.constant(w), catalog=_catalog())
+                               motion=AngularMotion.constant(w), catalog=load_catalog())
 
 
 def frame_data(sensor, scene, rng):

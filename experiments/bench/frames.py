@@ -100,15 +100,15 @@ def _slope(runs: dict[int, list[tuple[float, float]]], j: int) -> tuple[float, f
 
 
 def _kernel_s(sensor, seed: int, repeats: int) -> tuple[float, int]:
+    from ...catalog.load import load_catalog
     from ...sim.attitude import AngularMotion
     from ...sim.render import render
     from ...sim.scene import scene_sequence
-    from ..dataset import _catalog
 
     scene = scene_sequence(math.radians(RA), math.radians(DEC), sensor=sensor,
                            exposure_s=EXPOSURE_MS * 1e-3, frames=1, interval_s=EXPOSURE_MS * 1e-3,
                            motion=AngularMotion.constant(np.radians([RATE_DEG_S, 0, 0])),
-                           catalog=_catalog())[0]
+                           catalog=load_catalog())[0]
     n = len(render(scene, sensor, rng=seed).truth)
     wall = median_time(lambda: render(scene, sensor, rng=seed), repeats)
     cpu = []

@@ -67,6 +67,7 @@ def bench_lis(sensor, *, pointings: int, rates, seed: int, peer_frames: int = 0,
     import cv2
 
     from ...catalog.hipparcos import cache_dir
+    from ...catalog.load import load_catalog
     from ...extract.lis import sensor_fov_deg, solve_image
     from ...extract.patterns import (
         build_pattern_database,
@@ -78,12 +79,11 @@ def bench_lis(sensor, *, pointings: int, rates, seed: int, peer_frames: int = 0,
     from ...pipeline.stages import Pipeline, RenderFrame
     from ...sim.attitude import AngularMotion
     from ...sim.scene import Scene
-    from ..runner import _catalog
     from ._common import frame_data
 
     cv2.setNumThreads(1)
     peers = peers or {}
-    cat = _catalog()
+    cat = load_catalog()
     # the database built afresh (its build time), then read back as the cache would be
     db = build_pattern_database(cat, sensor_fov_deg(sensor))
     with tempfile.TemporaryDirectory() as tmp:
@@ -152,6 +152,7 @@ def bench_hostile(sensor, *, pointings: int, rate: float, seed: int) -> dict:
     """Ours at ``rate`` on a detector with :data:`HOSTILE` false sources (same stages)."""
     import dataclasses
 
+    from ...catalog.load import load_catalog
     from ...extract.lis import sensor_fov_deg
     from ...extract.patterns import pattern_database
     from ...pipeline.frame import FrameData
@@ -159,11 +160,10 @@ def bench_hostile(sensor, *, pointings: int, rate: float, seed: int) -> dict:
     from ...pipeline.stages import Pipeline, RenderFrame
     from ...sim.attitude import AngularMotion
     from ...sim.scene import Scene
-    from ..runner import _catalog
     from ._common import frame_data
 
     hs = dataclasses.replace(sensor, **HOSTILE)
-    cat = _catalog()
+    cat = load_catalog()
     db = pattern_database(sensor_fov_deg(hs))
     render = Pipeline([RenderFrame()])
     solve = Pipeline([LostInSpace(db=db), ScoreLis()], given=("frame", "sensor", "rng"))
