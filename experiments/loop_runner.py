@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from functools import lru_cache
 
 import numpy as np
 
@@ -33,7 +32,6 @@ def loop_result_columns(grid: Grid) -> list[str]:
             *LOOP_SUMMARY]
 
 
-@lru_cache(maxsize=1)
 def sequence_input(grid: Grid, cond: Condition, start: int, stop: int, *, sensor, catalog):
     """Frames [start, stop) of a condition: one sequence from its own pointing."""
     from ..pipeline.frame import FrameData
