@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 from astropy.io import fits
+from astropy.io.fits.card import _format_value  # astropy's value formatting (cards)
 
 from ..core.errors import StarsmearError
 from .attitude import AngularMotion
@@ -118,10 +119,48 @@ def _fixed_text(key: tuple) -> str:
     return text
 
 
+def card_image(keyword: str, value, comment: str = "") -> str | None:
+    """The 80-character image astropy gives a new card ``fits.Card(keyword, value, comment)``,
+    or None where it would do more than format it (a long or HIERARCH keyword, a string or
+    comment it must verify or continue, a card over 80 characters).
+
+    The value is formatted by astropy's own value formatter; the rest is the layout of
+    ``Card._format_image`` for a standard keyword (tests/test_fits_writer.py compares the
+    bytes with astropy's writer).  ~3 us against ~50 us for a ``fits.Card``.
+    """
+    if not (0 < len(keyword) <= 8 and keyword == keyword.upper()
+            and keyword.isascii() and keyword.isprintable()):
+        return None
+    if not isinstance(value, (bool, int, float, str)) or isinstance(value, str) and not (
+            value.isascii() and value.isprintable()):
+        return None
+    if comment and not (comment.isascii() and comment.isprintable()):
+        return None
+    text = f"{keyword:8}= {_format_value(value)}" + (f" / {comment}" if comment else "")
+    return f"{text:80}" if len(text) <= 80 else None
+
+
+def _fast_primary_text(frame: Frame) -> str | None:
+    """:func:`_primary_text` from :func:`card_image` alone, or None (then astropy's cards)."""
+    from .wcs import wcs_card_images
+
+    wcs = wcs_card_images(frame.attitude_mid, frame.sensor, card_image)
+    if wcs is None:
+        return None
+    new = [card_image(*card) for card in _frame_cards(frame)]
+    keys = [c[:8].rstrip() for c in wcs + new if c is not None]
+    if None in new or len(set(keys)) != len(keys):
+        return None
+    return "".join(wcs + new) + _fixed_text(_fixed_key(frame))
+
+
 def _primary_text(frame: Frame) -> str:
     """The card images of :func:`primary_header` without building an astropy Header."""
     from .wcs import wcs_header
 
+    fast = _fast_primary_text(frame)
+    if fast is not None:
+        return fast
     wcs = list(wcs_header(frame.attitude_mid, frame.sensor).cards)
     new = [fits.Card(*card) for card in _frame_cards(frame)]
     keys = [c.keyword for c in wcs]

@@ -266,56 +266,94 @@ def exact_poisson_range(read_noise_e: float, max_skew: float) -> tuple[float, fl
 
 
 def standard_normal(rng: np.random.Generator, shape) -> np.ndarray:
-    """Standard normal float32 variates by a vectorised Box-Muller transform.
+    """Standard normal float32 variates by a compiled Box-Muller transform.
 
-    ~3x faster than ``Generator.standard_normal(dtype=np.float32)`` (whose
+    ~4x faster than ``Generator.standard_normal(dtype=np.float32)`` (whose
     ziggurat is a scalar loop): one 64-bit raw word of ``rng``'s bit generator
-    per pair, split into two 32-bit uniforms u1 = (k1 + 1/2) 2^-32 and
-    u2 = k2 2^-32; the pair is sqrt(-2 ln u1) (cos, sin)(2 pi u2), evaluated in
-    float32.  This is the exact normal distribution except that (i) |z| never
-    exceeds sqrt(2 ln 2^33) = 6.76 (the true probability beyond is 1.4e-11 per
-    variate, ~1.5e-5 per 1024^2 frame) and (ii) u1 is rounded to float32 (24
-    bits), which only quantises |z| below ~1e-3.  Deterministic for a given
-    generator state; consumes ceil(n / 2) raw words.  Tested in
-    tests/test_noise.py (moments, quantiles, tail mass, independence).
+    per pair, split into two 32-bit integers k1, k2; the pair is
+    sqrt(-2 ln u1) (cos, sin)(2 pi k2 / 2^32) with u1 = (k1 + 1/2) 2^-32, in float32
+    (:func:`_box_muller`: polynomial log, sin and cos, written so that they
+    vectorise; the angle is reduced to an octant exactly, in the integer k2).
+    This is the exact normal distribution except that (i) |z| never exceeds
+    sqrt(2 ln 2^33) = 6.76 (the true probability beyond is 1.4e-11 per variate,
+    ~1.5e-5 per 1024^2 frame) and (ii) u1 is rounded to float32 (24 bits), which
+    only quantises |z| below ~1e-3.  Against the float64 evaluation of the same
+    formula rounded to float32, 47 % of the variates are equal and the largest
+    difference is 4.1e-5 (from (ii)).  Deterministic for a given generator state,
+    and the same on any x86-64 or ARM CPU (no fused multiply-add, no
+    reassociation); consumes ceil(n / 2) raw words.  Tested in tests/test_noise.py
+    (moments, quantiles, tail mass, independence, the float64 formula).
     """
     shape = tuple(np.atleast_1d(shape)) if not isinstance(shape, tuple) else shape
     n = int(np.prod(shape, dtype=np.int64))
     h = (n + 1) // 2
     w = rng.bit_generator.random_raw(h).view(np.uint32)
     out = np.empty(2 * h, dtype=np.float32)
-    a, r = out[:h], out[h:]
-    _uniforms(w, r, a)  # u1 into r, 2 pi u2 into a
-    np.log(r, out=r)  # numpy's vectorised float32 log, sin, cos
-    _radius(r)
-    s = np.sin(a)
-    np.cos(a, out=a)
-    _times_radius(a, r, s)
+    _box_muller(w, out, np.empty(min(h, 2048) or 1, dtype=np.float32))
     return out[:n].reshape(shape)
 
 
-@njit(cache=True, fastmath=False)
-def _uniforms(w, r, a):
-    """Compiled, for :func:`standard_normal`: r = (w[:h] + 1/2) 2^-32, a = 2 pi w[h:] 2^-32 (float32)."""
-    h = np.uint64(r.shape[0])
-    for i in range(h):
-        r[i] = (np.float32(w[i]) + np.float32(0.5)) * np.float32(2.0 ** -32)
-        a[i] = np.float32(w[h + i]) * np.float32(2 * math.pi * 2.0 ** -32)
+_F32 = np.float32
+#: Taylor coefficients of sin (a^3 .. a^9) and cos (a^2 .. a^10) on [0, pi/4], and of
+#: ln m = 2 atanh(f) (f^3 .. f^9, f = (m - 1) / (m + 1), |f| <= 0.172): truncation errors
+#: 2.5e-9, 1.1e-10 and 6e-10, below float32's resolution.
+_S3, _S5, _S7, _S9 = (_F32((-1) ** k / math.factorial(2 * k + 1)) for k in range(1, 5))
+_C2, _C4, _C6, _C8, _C10 = (_F32((-1) ** k / math.factorial(2 * k)) for k in range(1, 6))
+_L3, _L5, _L7, _L9 = (_F32(2.0 / k) for k in (3, 5, 7, 9))
+_LN2, _SQRT2 = _F32(math.log(2.0)), _F32(math.sqrt(2.0))
+_OCTANT = _F32((math.pi / 4) * 2.0 ** -29)  # radians per unit of the angle's low 29 bits
 
 
-@njit(cache=True, fastmath=False)
-def _radius(r):
-    """Compiled, in place: r = sqrt(-2 r) (float32)."""
-    for i in range(np.uint64(r.shape[0])):
-        r[i] = np.sqrt(r[i] * np.float32(-2.0))
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _box_muller(w, out, buf):
+    """Compiled, for :func:`standard_normal`: out[i], out[h + i] = r (cos, sin) from the
+    words w[i] (radius) and w[h + i] (angle), in blocks of ``buf``'s length (float32).
 
-
-@njit(cache=True, fastmath=False)
-def _times_radius(a, r, s):
-    """Compiled, in place: (a, r) = (a r, s r): the normal pairs (float32)."""
-    for i in range(np.uint64(r.shape[0])):
-        a[i] *= r[i]
-        r[i] *= s[i]
+    Radius: u1 = float32(k1) + 1/2 times 2^-32 (as float32 bits: exponent e and mantissa
+    m in [1, 2), folded to [sqrt(2)/2, sqrt(2))), ln u1 = (e - 32) ln 2 + 2 atanh(f).
+    Angle: the top two bits of k2 are the quadrant; the low 30 are the angle in it, folded
+    onto [0, pi/4] (sin and cos swap beyond), so that no float range reduction is needed.
+    """
+    h = out.shape[0] // 2
+    bits = buf.view(np.uint32)
+    one, two, half = np.float32(1.0), np.float32(2.0), np.float32(0.5)
+    for s0 in range(0, h, buf.shape[0]):
+        e = min(buf.shape[0], h - s0)
+        ws = w[s0:s0 + e]
+        for j in range(e):
+            buf[j] = np.float32(ws[j]) + half
+        for j in range(e):
+            b = bits[j]
+            ex = np.float32(np.int32(b >> np.uint32(23)) - 159)  # the exponent of u1 = x 2^-32
+            bits[j] = (b & np.uint32(0x7FFFFF)) | np.uint32(0x3F800000)  # mantissa in [1, 2)
+            m = buf[j]
+            big = m > _SQRT2
+            m = m * half if big else m
+            ex = ex + one if big else ex
+            f = (m - one) / (m + one)
+            f2 = f * f
+            ln_m = f * (two + f2 * (_L3 + f2 * (_L5 + f2 * (_L7 + f2 * _L9))))
+            buf[j] = np.sqrt(np.float32(-2.0) * (ln_m + ex * _LN2))
+        wa, oc, os = w[h + s0:h + s0 + e], out[s0:s0 + e], out[h + s0:h + s0 + e]
+        for j in range(e):
+            k = wa[j]
+            q = k >> np.uint32(30)
+            rem = np.int32(k & np.uint32(0x3FFFFFFF))
+            upper = rem >= np.int32(1 << 29)  # beyond pi/4 in the quadrant: fold
+            a = np.float32(np.int32(1 << 30) - rem if upper else rem) * _OCTANT
+            a2 = a * a
+            sa = a + a * a2 * (_S3 + a2 * (_S5 + a2 * (_S7 + a2 * _S9)))
+            ca = one + a2 * (_C2 + a2 * (_C4 + a2 * (_C6 + a2 * (_C8 + a2 * _C10))))
+            c1 = sa if upper else ca
+            s1 = ca if upper else sa
+            odd = (q & np.uint32(1)) != np.uint32(0)  # quadrants 1, 3: (c, s) -> (-s, c), (s, -c)
+            c2 = s1 if odd else c1
+            s2 = c1 if odd else s1
+            c = -c2 if ((q == np.uint32(1)) | (q == np.uint32(2))) else c2
+            s = -s2 if q >= np.uint32(2) else s2
+            r = buf[j]
+            oc[j] = r * c
+            os[j] = r * s
 
 
 @njit(cache=True, fastmath=False)

@@ -403,27 +403,81 @@ def draw_paths(paths: Paths, flux_e: np.ndarray, sigma_px: float, *, exposure_s:
     ny = int(np.max(np.ceil(np.max(y, axis=1) + pad).astype(np.int64) - y0)) + 1
     patches = np.empty((n, ny, nx))
     rolling = row_time_s > 0
+    if rolling:
+        scale = flux
+    else:
+        scale = flux * (paths.dt_s / exposure_s if exposure_s > 0 else 1.0 / K)
     direct = K <= _DIRECT_MAX_SUBSTEPS
+    if not direct:
+        xv, xs = profile_table(sigma_px, nx, integrated=integrated)
+        yv, ys = profile_table(sigma_px, ny, integrated=integrated)
     chunk = max(1, max_chunk // (K * (nx + ny + 2) * (2 if rolling else 1)))
     for s in range(0, n, chunk):
         sl = slice(s, min(n, s + chunk))
         if direct:
             gx = _direct_profiles(x[sl] - x0[sl, None], nx, sigma_px, integrated)
             gy = _direct_profiles(y[sl] - y0[sl, None], ny, sigma_px, integrated)
-        else:
-            gx = profiles(x[sl] - x0[sl, None], nx, sigma_px, integrated=integrated)
-            gy = profiles(y[sl] - y0[sl, None], ny, sigma_px, integrated=integrated)
-        if rolling:
-            rows = y0[sl, None] + np.arange(ny)[None, :]
-            gy = gy * _row_weights(rows, paths.t_s, paths.dt_s, exposure_s=exposure_s,
-                                   row_time_s=row_time_s, cy_rows=cy_rows)
-            scale = flux[sl]
-        else:
-            scale = flux[sl] * (paths.dt_s / exposure_s if exposure_s > 0 else 1.0 / K)
-        gyt = np.asarray(gy.transpose(0, 2, 1), dtype=np.float64)
-        np.matmul(gyt, np.asarray(gx, dtype=np.float64), out=patches[sl])
-        patches[sl] *= scale[:, None, None]
+            if rolling:
+                rows = y0[sl, None] + np.arange(ny)[None, :]
+                gy = gy * _row_weights(rows, paths.t_s, paths.dt_s, exposure_s=exposure_s,
+                                       row_time_s=row_time_s, cy_rows=cy_rows)
+        else:  # tabulated profiles, times the row weights, in one compiled pass
+            m = sl.stop - sl.start
+            gx, gy = np.empty((m, K, nx)), np.empty((m, K, ny))
+            _weighted_profiles(xv, xs, yv, ys, np.ascontiguousarray(x[sl] - x0[sl, None]),
+                               np.ascontiguousarray(y[sl] - y0[sl, None]),
+                               np.ascontiguousarray(paths.t_s, dtype=np.float64),
+                               float(paths.dt_s) / 2, float(exposure_s), float(row_time_s),
+                               float(cy_rows), y0[sl], rolling, gx, gy)
+        np.matmul(gy.transpose(0, 2, 1), gx, out=patches[sl])
+        patches[sl] *= scale[sl, None, None]
     return patches, x0, y0
+
+
+@njit(cache=True, fastmath=False)
+def _weighted_profiles(xval, xslope, yval, yslope, dx, dy, t_s, half_dt, exposure_s,
+                       row_time_s, cy_rows, y0, rolling, gx, gy):
+    """Compiled, for :func:`draw_paths`: gx, gy (m, K, nx | ny) float64 = the profiles of
+    :func:`profiles` (the same float32 operations, then widened), gy times the row weights
+    of :func:`_row_weights` with a rolling shutter (the same float64 operations): the
+    matrices the numpy expressions gave, without their float32 / float64 temporaries.
+    Rows of the tables are taken as slices so that the inner loops vectorise."""
+    m, K = dx.shape
+    nx, ny = gx.shape[2], gy.shape[2]
+    half_T = exposure_s / 2
+    t_row = np.empty(ny)
+    w = np.empty(ny)
+    for i in range(m):
+        if rolling:
+            for r in range(ny):
+                t_row[r] = (np.float64(y0[i] + r) - cy_rows) * row_time_s
+        for k in range(K):
+            d = dx[i, k]
+            f = math.floor(d)
+            q = (d - f) * PHASES
+            p = min(int(q), PHASES - 1)
+            t = np.float32(q - p)
+            start = (nx - 1) - int(f)
+            v, s, o = xval[p, start:start + nx], xslope[p, start:start + nx], gx[i, k]
+            for c in range(nx):
+                o[c] = np.float64(v[c] + s[c] * t)
+            d = dy[i, k]
+            f = math.floor(d)
+            q = (d - f) * PHASES
+            p = min(int(q), PHASES - 1)
+            t = np.float32(q - p)
+            start = (ny - 1) - int(f)
+            v, s, o = yval[p, start:start + ny], yslope[p, start:start + ny], gy[i, k]
+            for r in range(ny):
+                o[r] = np.float64(v[r] + s[r] * t)
+            if rolling:
+                a_lo = t_s[k] - half_dt
+                a_hi = t_s[k] + half_dt
+                for r in range(ny):
+                    span = min(a_hi, t_row[r] + half_T) - max(a_lo, t_row[r] - half_T)
+                    w[r] = (span if span > 0.0 else 0.0) / exposure_s
+                for r in range(ny):
+                    o[r] = o[r] * w[r]
 
 
 def accumulate(patches: np.ndarray, x0: np.ndarray, y0: np.ndarray, *, width: int,

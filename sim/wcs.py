@@ -14,13 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 from astropy.io import fits
-from astropy.wcs import WCS, Sip
+from astropy.wcs import WCS, WCSHDO_P14, Sip, WCSHDO_all
 
 from ..core.units import unit_to_radec
 from .camera import distort, undistort
 from .sensor import Sensor
 
-__all__ = ["make_wcs", "wcs_header", "SipFit"]
+__all__ = ["make_wcs", "wcs_header", "wcs_card_images", "SipFit"]
 
 
 @dataclass(frozen=True)
@@ -128,17 +128,43 @@ def make_wcs(C_mid: np.ndarray, sensor: Sensor, *, sip_order: int = 5) -> tuple[
     return w, fit
 
 
+#: WCSLIB writes PCi_j + CDELTi; the contract (and most star-tracker tools) want CDi_j.
+_NOT_WRITTEN = ("PC1_1", "PC1_2", "PC2_1", "PC2_2", "CDELT1", "CDELT2")
+_CD_COMMENT = "[deg/px] linear transformation"
+
+
 def wcs_header(C_mid: np.ndarray, sensor: Sensor) -> fits.Header:
     """FITS header cards of :func:`make_wcs` (with the SIP residual as a comment)."""
     w, fit = make_wcs(C_mid, sensor)
     hdr = w.to_header(relax=True)
-    # astropy writes PCi_j + CDELTi; the contract (and most star-tracker tools) want CDi_j
-    for key in ("PC1_1", "PC1_2", "PC2_1", "PC2_2", "CDELT1", "CDELT2"):
+    for key in _NOT_WRITTEN:
         hdr.remove(key, ignore_missing=True)
     for i in range(2):
         for j in range(2):
-            hdr[f"CD{i + 1}_{j + 1}"] = (float(w.wcs.cd[i, j]), "[deg/px] linear transformation")
+            hdr[f"CD{i + 1}_{j + 1}"] = (float(w.wcs.cd[i, j]), _CD_COMMENT)
     if fit is not None:
         hdr["SIPRESF"] = (fit.forward_max_px, "[px] max SIP forward fit residual")
         hdr["SIPRESI"] = (fit.inverse_max_px, "[px] max SIP inverse fit residual")
     return hdr
+
+
+def wcs_card_images(C_mid: np.ndarray, sensor: Sensor, card_image) -> list[str] | None:
+    """The card images of :func:`wcs_header` as astropy writes them, without a Header.
+
+    WCSLIB's own records (``Wcsprm.to_header``) less those :meth:`WCS.to_header` drops
+    (blank, ``COMMENT``) and :data:`_NOT_WRITTEN`, then the CD cards formatted by
+    ``card_image(keyword, value, comment)`` (:func:`sim.fitsio.card_image`).  None for a
+    sensor with distortion (astropy adds the SIP cards) or where ``card_image`` declines;
+    the caller then takes :func:`wcs_header`.  The FITS writer's tests compare the bytes.
+    """
+    if sensor.has_distortion:
+        return None
+    w, _ = make_wcs(C_mid, sensor)
+    text = w.wcs.to_header(WCSHDO_P14 | WCSHDO_all)  # the flags of WCS.to_header(relax=True)
+    drop = {"", "COMMENT", *_NOT_WRITTEN}
+    cards = [text[i:i + 80] for i in range(0, len(text), 80)]
+    cards = [c for c in cards if c[:8].rstrip() not in drop]
+    for i in range(2):
+        for j in range(2):
+            cards.append(card_image(f"CD{i + 1}_{j + 1}", float(w.wcs.cd[i, j]), _CD_COMMENT))
+    return None if None in cards else cards

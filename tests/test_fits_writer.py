@@ -86,6 +86,54 @@ def test_same_bytes_as_astropy(case, tmp_path):
     assert (tmp_path / "fast.fits").read_bytes() == (tmp_path / "ref.fits").read_bytes()
 
 
+def test_same_bytes_as_astropy_at_any_attitude(tmp_path):
+    """The WCS cards come from WCSLIB's records and our card formatter: poles, both signs of
+    every CD element, RA across 0 / 360 and odd rolls, each against the astropy writer."""
+    from starsmear.sim.attitude import attitude_from_radec_roll
+
+    rng = np.random.default_rng(5)
+    pointings = [(0.0, 90.0, 0.0), (359.9999, -90.0, 45.0), (180.0, 89.99999, 270.0),
+                 (0.0, 0.0, 90.0), (12.3, -45.6, 180.0), (359.999999, 1e-9, -1e-9)]
+    pointings += [(rng.uniform(0, 360), np.degrees(np.arcsin(rng.uniform(-1, 1))),
+                   rng.uniform(-180, 180)) for _ in range(24)]
+    sensor = Sensor(width_px=64, height_px=48, focal_length_mm=rng.uniform(20, 90))
+    for ra, dec, roll in pointings:
+        C = attitude_from_radec_roll(np.radians(ra), np.radians(dec), np.radians(roll))
+        scene = Scene.from_pixels([20.0], [20.0], sensor=sensor, exposure_s=0.05, motion=_SPIN,
+                                  flux_e_per_s=[4e5], attitude=C)
+        frame = dataclasses.replace(render(scene, sensor, rng=1), seed=1)
+        write_fits(frame, tmp_path / "fast.fits")
+        reference_write(frame, tmp_path / "ref.fits")
+        assert (tmp_path / "fast.fits").read_bytes() == (tmp_path / "ref.fits").read_bytes(), \
+            (ra, dec, roll)
+
+
+def test_card_image_is_astropys_card_or_declines():
+    from starsmear.sim.fitsio import card_image
+
+    values = [0.0, -0.0, 1.0, -1.5, 1e-300, -2.2250738585072014e-308, 1.7976931348623157e308,
+              0.1 + 0.2, 123456789.123456789, -1e-19, 3, -7, 0, 2 ** 62, True, False,
+              "adu", "", "it's", "x" * 60, "x" * 68, "2021-07-31T16:00:00.000000"]
+    values += list(np.random.default_rng(2).standard_normal(40) * 10.0 ** np.arange(-20, 20))
+    comments = ["", "[deg/px] linear transformation", "c" * 40, "c" * 70]
+    declined = 0
+    for v in values:
+        v = float(v) if isinstance(v, np.floating) else v
+        for c in comments:
+            got = card_image("KEY-1", v, c)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", fits.verify.VerifyWarning)
+                want = fits.Card("KEY-1", v, c).image
+            if got is None:
+                declined += 1
+                assert len(want) > 80 or len(f"KEY-1   = {v!r} / {c}") > 72
+            else:
+                assert got == want, (v, c)
+    assert declined < len(values) * len(comments) // 2  # it formats most cards itself
+    assert card_image("HIERARCH SENSOR X", 1.0) is None and card_image("lower", 1) is None
+    assert card_image("BUNIT", "caf\u00e9") is None and card_image("KEY", np.float32(1)) is None
+
+
 def test_cached_cards_tell_zero_from_minus_zero(tmp_path):
     """The sensor / motion cards are cached per sequence: -0.0 and 0.0 must not share them."""
     sensor = Sensor(width_px=64, height_px=48)

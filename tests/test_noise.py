@@ -173,6 +173,25 @@ def test_box_muller_normals():
     assert a.shape == (3, 5) and a.dtype == np.float32 and a.tobytes() == b.tobytes()
 
 
+def test_box_muller_normals_are_the_float64_formula_to_float32_rounding():
+    from starsmear.sim.noise import standard_normal
+    n = 1 << 21
+    # the words standard_normal draws: ceil(n / 2) raw words, radius halves then angle halves
+    w = np.random.default_rng(3).bit_generator.random_raw(n // 2).view(np.uint32)
+    h = n // 2
+    u1 = (w[:h].astype(float) + 0.5) * 2.0 ** -32
+    theta = 2 * np.pi * w[h:].astype(float) * 2.0 ** -32
+    r = np.sqrt(-2 * np.log(u1))  # numpy's float64 log, cos, sin: the reference
+    ref = np.concatenate([r * np.cos(theta), r * np.sin(theta)])
+    z = standard_normal(np.random.default_rng(3), n).astype(float)
+    err = np.abs(z - ref)
+    inner = np.concatenate([u1, u1]) <= 0.99
+    assert err[inner].max() < 1e-6  # float32 rounding (~6e-8 of |z| <= 6.8) and the polynomials
+    # u1 rounded to float32 (documented): |z| < 1e-3 there, so its error stays below 5e-5
+    assert err.max() < 5e-5
+    assert np.mean(np.float32(ref) == z.astype(np.float32)) > 0.4  # often correctly rounded
+
+
 def test_exact_poisson_plus_read_noise_keeps_the_third_cumulant():
     # lam = 4, sigma_r = 2: skew 4 / 8^1.5 = 0.18 > 0.02, so the pixels are exact Poisson + N(0, 4)
     s = dataclasses.replace(Sensor(), read_noise_e=2.0)
