@@ -8,7 +8,7 @@ import numpy as np
 
 from ..catalog.stars import StarTable, cone_search
 from .attitude import AngularMotion, propagate
-from .camera import project, unproject
+from .camera import project_rotated, unproject
 from .sensor import Sensor
 
 __all__ = ["FieldStars", "stars_in_field"]
@@ -84,13 +84,11 @@ def stars_in_field(catalog: StarTable, C_mid: np.ndarray, sensor: Sensor, *, epo
     u = catalog.unit_vectors_at(epoch, idx)
     ts = np.linspace(-half_t, half_t, 11) if exposure_s > 0 else np.zeros(1)
     Cs = propagate(C_mid, motion, ts)
-    keep = np.zeros(len(idx), dtype=bool)
     lo_x, hi_x = -0.5 - margin_px, sensor.width_px - 0.5 + margin_px
     lo_y, hi_y = -0.5 - margin_px, sensor.height_px - 0.5 + margin_px
-    for C in Cs:
-        x, y = project(sensor, u @ C.T)
-        with np.errstate(invalid="ignore"):
-            keep |= (x >= lo_x) & (x <= hi_x) & (y >= lo_y) & (y <= hi_y)
+    x, y = project_rotated(sensor, u, Cs)  # (n, samples), NaN behind the camera
+    with np.errstate(invalid="ignore"):
+        keep = np.any((x >= lo_x) & (x <= hi_x) & (y >= lo_y) & (y <= hi_y), axis=1)
     idx, u = idx[keep], u[keep]
     return FieldStars(index=idx, ids=catalog.ids[idx], vmag=catalog.vmag[idx],
                       b_v=catalog.b_v[idx], teff_k=catalog.teff_k[idx], u_icrs=u)

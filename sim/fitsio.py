@@ -63,9 +63,19 @@ def _frame_cards(frame: Frame) -> list[tuple]:
     return cards
 
 
+def _sensor_items(sensor: Sensor) -> tuple:
+    """``sensor.to_mapping()``'s items, kept on the (frozen) sensor object itself: not in a
+    cache keyed by equality, where 1 and 1.0 or 0.0 and -0.0 would share one entry."""
+    items = sensor.__dict__.get("_fits_items")
+    if items is None:
+        items = tuple(sensor.to_mapping().items())
+        object.__setattr__(sensor, "_fits_items", items)
+    return items
+
+
 def _fixed_key(frame: Frame) -> tuple:
     m = frame.motion
-    return (tuple(frame.sensor.to_mapping().items()),
+    return (_sensor_items(frame.sensor),
             tuple(tuple(float(v) for v in getattr(m, name)) for name in _MOTION))
 
 

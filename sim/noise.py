@@ -46,6 +46,7 @@ from numba import njit
 from .sensor import Sensor
 
 __all__ = ["DetectorEffects", "FixedPatterns", "fixed_patterns", "dark_map", "expected_charge",
+           "charge_args", "charge_px", "normal_charge_px",
            "pixel_variance", "shot_and_read", "standard_normal", "cosmic_charge", "exact_poisson_range",
            "COSMIC_E_PER_PX", "COSMIC_MAX_LENGTH_PX"]
 
@@ -129,6 +130,21 @@ def dark_map(sensor: Sensor, *, dark: bool, dsnu: bool, hot: bool) -> np.ndarray
     return d
 
 
+@njit(inline="always")
+def charge_px(s, add_bg, bg, has_gain, g, has_dark, d, T, add_du, du):
+    """lambda of one pixel from its star electrons ``s`` (float32 operations, in order)."""
+    v = np.float32(s)
+    if add_bg:
+        v += bg
+    if has_gain:
+        v *= g
+    if has_dark:
+        v += d * T
+    elif add_du:
+        v += du
+    return v
+
+
 @njit(cache=True, fastmath=False)
 def _charge(signal, org, H, W, bg, add_bg, gain, dark, T, du, add_du, out):
     """Compiled: lambda of every pixel of the (m, ny, nx) blocks at ``org`` (x, y), in float32.
@@ -136,8 +152,8 @@ def _charge(signal, org, H, W, bg, add_bg, gain, dark, T, du, add_du, out):
     ``lam = float32(S)``, ``+ bg`` (if ``add_bg``), ``* G`` (if ``gain`` is a
     (H, W) map, not (0, 0)), ``+ D T`` (if ``dark`` is a map) or ``+ du`` (if
     ``add_du``): the float32 operations of numpy's ``lam += bg; lam *= G;
-    lam += D * T`` in that order.  Flat unsigned indices let the rows vectorise.
-    Raises ValueError for a block not on the H x W detector.
+    lam += D * T`` in that order (:func:`charge_px`).  Flat unsigned indices let the
+    rows vectorise.  Raises ValueError for a block not on the H x W detector.
     """
     m, ny, nx = signal.shape
     for w in range(m):
@@ -148,21 +164,37 @@ def _charge(signal, org, H, W, bg, add_bg, gain, dark, T, du, add_du, out):
     df = dark.reshape(-1)
     of = out.reshape(-1)
     has_gain, has_dark = gain.size > 0, dark.size > 0
+    one = np.float32(1.0)
     for w in range(m):
         for r in range(ny):
             o = np.uint64((w * ny + r) * nx)
             g = np.uint64((org[w, 1] + r) * W + org[w, 0])
             for c in range(np.uint64(nx)):
-                v = np.float32(sf[o + c])
-                if add_bg:
-                    v += bg
-                if has_gain:
-                    v *= gf[g + c]
-                if has_dark:
-                    v += df[g + c] * T
-                elif add_du:
-                    v += du
-                of[o + c] = v
+                of[o + c] = charge_px(sf[o + c], add_bg, bg, has_gain,
+                                      gf[g + c] if has_gain else one, has_dark,
+                                      df[g + c] if has_dark else one, T, add_du, du)
+
+
+def charge_args(signal_e: np.ndarray, sensor: Sensor, *, exposure_s: float,
+                effects: DetectorEffects, origins_xy=None) -> tuple:
+    """The arguments of :func:`_charge` after ``out``: (blocks, org, H, W, bg, add_bg, gain,
+    dark, T, du, add_du) for :func:`expected_charge` (and the fused detector chain)."""
+    S = np.asarray(signal_e)
+    if origins_xy is None:
+        blocks, org = S.reshape((1,) + S.shape), np.zeros((1, 2), np.int64)
+    else:
+        blocks = S
+        org = np.ascontiguousarray(np.reshape(origins_xy, (-1, 2)), dtype=np.int64)
+    none = np.zeros((0, 0), np.float32)
+    bg = effects.background and sensor.background_e_per_px_per_s > 0
+    gain = fixed_patterns(sensor).gain if effects.prnu and sensor.prnu_rms > 0 else none
+    d = dark_map(sensor, dark=effects.dark_current, dsnu=effects.dsnu, hot=effects.hot_pixels)
+    uniform = d is not None and not (effects.dsnu and sensor.dsnu_rms_e_per_s > 0) and not (
+        effects.hot_pixels and sensor.hot_pixel_fraction > 0)
+    return (np.ascontiguousarray(blocks), org, sensor.height_px, sensor.width_px,
+            np.float32(sensor.background_e_per_px_per_s * exposure_s), bg, gain,
+            none if d is None or uniform else d, np.float32(exposure_s),
+            np.float32(sensor.dark_current_e_per_s * exposure_s), uniform)
 
 
 def expected_charge(signal_e: np.ndarray, sensor: Sensor, *, exposure_s: float,
@@ -186,24 +218,10 @@ def expected_charge(signal_e: np.ndarray, sensor: Sensor, *, exposure_s: float,
     ValueError
         For a window not fully on the detector.
     """
-    S = np.asarray(signal_e)
-    if origins_xy is None:
-        blocks, org = S.reshape((1,) + S.shape), np.zeros((1, 2), np.int64)
-    else:
-        blocks = S
-        org = np.ascontiguousarray(np.reshape(origins_xy, (-1, 2)), dtype=np.int64)
-    none = np.zeros((0, 0), np.float32)
-    bg = effects.background and sensor.background_e_per_px_per_s > 0
-    gain = fixed_patterns(sensor).gain if effects.prnu and sensor.prnu_rms > 0 else none
-    d = dark_map(sensor, dark=effects.dark_current, dsnu=effects.dsnu, hot=effects.hot_pixels)
-    uniform = d is not None and not (effects.dsnu and sensor.dsnu_rms_e_per_s > 0) and not (
-        effects.hot_pixels and sensor.hot_pixel_fraction > 0)
-    lam = np.empty(S.shape, np.float32)
-    _charge(np.ascontiguousarray(blocks), org, sensor.height_px, sensor.width_px,
-            np.float32(sensor.background_e_per_px_per_s * exposure_s), bg, gain,
-            none if d is None or uniform else d, np.float32(exposure_s),
-            np.float32(sensor.dark_current_e_per_s * exposure_s), uniform,
-            lam.reshape(blocks.shape))
+    args = charge_args(signal_e, sensor, exposure_s=exposure_s, effects=effects,
+                       origins_xy=origins_xy)
+    lam = np.empty(np.shape(signal_e), np.float32)
+    _charge(*args, lam.reshape(args[0].shape))
     return lam
 
 
@@ -363,10 +381,16 @@ def _normal_charge(lam, s2, whole, z):
     The float32 operations of numpy's ``sd = lam + s2; sqrt(sd); z *= sd; z += lam``.
     """
     for i in range(np.uint64(z.shape[0])):
-        v = z[i] * np.sqrt(lam[i] + s2) + lam[i]
-        if whole:
-            v = max(np.rint(v), np.float32(0.0))
-        z[i] = v
+        z[i] = normal_charge_px(z[i], lam[i], s2, whole)
+
+
+@njit(inline="always")
+def normal_charge_px(z, lam, s2, whole):
+    """One pixel of :func:`_normal_charge` (float32)."""
+    v = z * np.sqrt(lam + s2) + lam
+    if whole:
+        v = max(np.rint(v), np.float32(0.0))
+    return v
 
 
 def shot_and_read(lam: np.ndarray, sensor: Sensor, *, effects: DetectorEffects,

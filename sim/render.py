@@ -32,7 +32,9 @@ from .scene import Scene, scene_sensor
 from .sensor import Sensor
 from .smear import (
     accumulate,
+    box_max,
     draw_paths,
+    path_lengths,
     positions,
     positions_about,
     positions_each,
@@ -103,7 +105,7 @@ def on_detector_peak(patches: np.ndarray, x0: np.ndarray, y0: np.ndarray,
     """Brightest on-detector pixel (n,) of each box (0 for a box off the detector)."""
     W, H = sensor.width_px, sensor.height_px
     n, ny, nx = patches.shape
-    peak = patches.max(axis=(1, 2)) if n else np.zeros(0)
+    peak = box_max(patches)
     edge = ~((x0 >= 0) & (x0 + nx <= W) & (y0 >= 0) & (y0 + ny <= H))
     if np.any(edge):  # only the on-detector part of a box counts
         cols = x0[edge, None] + np.arange(nx)[None, :]
@@ -175,7 +177,7 @@ def _truth(scene: Scene, sensor: Sensor, idx, u, flux, peak) -> np.ndarray:
         noise = np.sqrt(pixel_variance(peak, bg, read_noise_e=sensor.read_noise_e,
                                        adc_gain_e_per_dn=sensor.adc_gain_e_per_dn))
         out["PEAK_SNR"] = peak / noise
-    out["LENGTH_PX"] = np.hypot(np.diff(X, axis=1), np.diff(Y, axis=1)).sum(axis=1)
+    out["LENGTH_PX"] = path_lengths(X, Y)
     out["ANGLE_DEG"] = np.degrees(np.arctan2(out["Y_END"] - out["Y_START"],
                                              out["X_END"] - out["X_START"]))
     return out

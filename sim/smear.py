@@ -37,7 +37,7 @@ from .psf import pixel_gaussian
 from .sensor import Sensor
 
 __all__ = ["Paths", "positions", "positions_each", "positions_about", "sample_paths", "substep_times", "substep_count", "path_substeps",
-           "draw_paths", "accumulate", "fast_ndtr", "profiles", "profile_table", "table_reach_px",
+           "draw_paths", "accumulate", "box_max", "path_lengths", "fast_ndtr", "profiles", "profile_table", "table_reach_px",
            "PHASES", "NSIGMA"]
 
 log = logging.getLogger(__name__)
@@ -480,38 +480,87 @@ def _weighted_profiles(xval, xslope, yval, yslope, dx, dy, t_s, half_dt, exposur
                     o[r] = o[r] * w[r]
 
 
+def box_max(patches: np.ndarray) -> np.ndarray:
+    """Largest value (n,) of each (ny, nx) box of ``patches`` (compiled; ``max(axis=(1, 2))``,
+    NaN where a box holds one)."""
+    p = np.ascontiguousarray(patches, dtype=np.float64)
+    out = np.empty(p.shape[0])
+    _box_max(p.reshape(p.shape[0], int(np.prod(p.shape[1:]))), out)
+    return out
+
+
+@njit(cache=True, fastmath=False)
+def _box_max(p, out):
+    for i in range(p.shape[0]):
+        m = -np.inf
+        nan = False
+        for j in range(p.shape[1]):
+            v = p[i, j]
+            nan |= v != v
+            m = v if v > m else m
+        out[i] = np.nan if nan else m
+
+
+def path_lengths(x_px: np.ndarray, y_px: np.ndarray) -> np.ndarray:
+    """Length (n,) of each polyline of (n, K) points: the sum of its K - 1 segments.
+
+    Compiled; the segments sqrt(dx^2 + dy^2) summed in order (numpy's hypot and
+    pairwise sum agree to ~1e-16 of a length; tested).
+    """
+    x = np.ascontiguousarray(x_px, dtype=np.float64)
+    y = np.ascontiguousarray(y_px, dtype=np.float64)
+    out = np.empty(x.shape[0])
+    _path_lengths(x, y, out)
+    return out
+
+
+@njit(cache=True, fastmath=False)
+def _path_lengths(x, y, out):
+    for i in range(x.shape[0]):
+        s = 0.0
+        for k in range(1, x.shape[1]):
+            dx = x[i, k] - x[i, k - 1]
+            dy = y[i, k] - y[i, k - 1]
+            s += math.sqrt(dx * dx + dy * dy)
+        out[i] = s
+
+
 def accumulate(patches: np.ndarray, x0: np.ndarray, y0: np.ndarray, *, width: int,
                height: int) -> np.ndarray:
     """Sum boxes into a (height, width) float64 image, clipping at the edges.
 
     The additions of one ``bincount`` over all box pixels (compiled); pixels off the
-    detector go to an extra row / column that is cut off (the result is a view of a
-    (height + 1, width + 1) array).
+    detector go to one extra element after the image, which is cut off (the result is
+    a C-contiguous view of height * width + 1 values).
     """
     n, ny, nx = patches.shape
     if n == 0:
         return np.zeros((height, width))
-    img = np.zeros((height + 1, width + 1))
+    flat = np.zeros(height * width + 1)
     _accumulate(np.ascontiguousarray(patches, dtype=np.float64),
                 np.ascontiguousarray(x0, dtype=np.int64), np.ascontiguousarray(y0, dtype=np.int64),
-                img)
-    return img[:height, :width]
+                height, width, flat)
+    return flat[:height * width].reshape(height, width)
 
 
 @njit(cache=True, fastmath=False)
-def _accumulate(patches, x0, y0, img):
+def _accumulate(patches, x0, y0, height, width, flat):
     """Compiled :func:`accumulate`: the additions of ``np.bincount`` over the boxes in
     C order (box, row, column), so the same sums bit for bit; off-detector pixels go to
-    the last row / column."""
-    height, width = img.shape[0] - 1, img.shape[1] - 1
+    the last element."""
     n, ny, nx = patches.shape
+    off = height * width
     for i in range(n):
+        if x0[i] >= 0 and x0[i] + nx <= width and y0[i] >= 0 and y0[i] + ny <= height:
+            for r in range(ny):  # a box on the detector: whole rows (they vectorise)
+                at = (y0[i] + r) * width + x0[i]
+                src, dst = patches[i, r], flat[at:at + nx]
+                for c in range(nx):
+                    dst[c] += src[c]
+            continue
         for r in range(ny):
             row = y0[i] + r
-            if row < 0 or row >= height:
-                row = height
             for c in range(nx):
                 col = x0[i] + c
-                if col < 0 or col >= width:
-                    col = width
-                img[row, col] += patches[i, r, c]
+                on = row >= 0 and row < height and col >= 0 and col < width
+                flat[row * width + col if on else off] += patches[i, r, c]

@@ -225,3 +225,31 @@ def test_quantize_equals_clip_then_convert():
                 dn += np.float32(bias)
             ref = np.clip(np.floor(dn), 0, s.max_dn).astype(np.uint16)
             np.testing.assert_array_equal(quantize(e, s, full_well=fw), ref)
+
+
+@pytest.mark.parametrize("change", [{}, {"prnu_rms": 0.0}, {"dsnu_rms_e_per_s": 0.0, "hot_pixel_fraction": 0.0},
+                                    {"background_e_per_px_per_s": 0.0}, {"adc_bias_dn": 0.0},
+                                    {"full_well_e": 2000.0}])
+def test_fused_detector_chain_is_the_steps_one_by_one(change):
+    """With every pixel on the normal path and no cosmic rays, detector_chain runs charge,
+    noise and ADC in one compiled pass; it must give the bytes of the separate steps."""
+    from starsmear.sim.adc import quantize
+    from starsmear.sim.detector import detector_chain
+    from starsmear.sim.noise import DetectorEffects, expected_charge, shot_and_read
+
+    s = dataclasses.replace(Sensor(width_px=96, height_px=64), **change)
+    eff = DetectorEffects()
+    assert exact_poisson_range(s.read_noise_e, 0.02)[1] <= exact_poisson_range(s.read_noise_e, 0.02)[0]
+    rng = np.random.default_rng(8)
+    S = rng.exponential(300.0, (64, 96)) * (rng.random((64, 96)) < 0.3)  # stars on some pixels
+    S[5, 7] = 1e6  # saturates
+    org = np.array([[0, 0], [50, 20], [80, 40]])
+    stack = np.stack([S[y:y + 16, x:x + 16] for x, y in org])
+    for signal, origins in ((S, None), (stack, org)):
+        got = detector_chain(signal, s, exposure_s=0.05, rng=np.random.default_rng(1), effects=eff,
+                             origins_xy=origins)
+        lam = expected_charge(signal, s, exposure_s=0.05, effects=eff, origins_xy=origins)
+        e = shot_and_read(lam, s, effects=eff, rng=np.random.default_rng(1))
+        want = quantize(e, s, full_well=eff.full_well)
+        assert got.dtype == np.uint16 and got.tobytes() == want.tobytes()
+        assert 0 < np.mean(want == want.max()) < 0.01  # the saturated pixels are there

@@ -113,7 +113,21 @@ def test_accumulate_matches_add_at_with_edge_boxes():
                     ref[r, c] += patches[i, j, k]
     got = accumulate(patches, x0, y0, width=W, height=H)
     assert got.shape == (H, W)
-    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+    inside = (x0 >= 0) & (x0 + nx <= W) & (y0 >= 0) & (y0 + ny <= H)
+    assert 50 < inside.sum() < n  # both paths: boxes on the detector and across its edges
+    np.testing.assert_array_equal(got, ref)  # the same additions in the same order
+
+
+def test_path_lengths_against_hypot_and_a_circle():
+    from starsmear.sim.smear import path_lengths
+
+    rng = np.random.default_rng(4)
+    x, y = rng.normal(0, 5, (50, 65)).cumsum(1), rng.normal(0, 5, (50, 65)).cumsum(1)
+    ref = np.hypot(np.diff(x, axis=1), np.diff(y, axis=1)).sum(axis=1)
+    np.testing.assert_allclose(path_lengths(x, y), ref, rtol=1e-14, atol=0)
+    t = np.linspace(0, np.pi, 4097)[None, :]  # half circle of radius 30: 30 pi to 1e-6
+    assert path_lengths(30 * np.cos(t), 30 * np.sin(t))[0] == pytest.approx(30 * np.pi, rel=1e-6)
+    assert path_lengths(np.zeros((2, 1)), np.zeros((2, 1))).tolist() == [0.0, 0.0]
 
 
 def test_same_seed_same_bytes():
@@ -153,3 +167,13 @@ def test_positions_at_each_stars_instants(motion):
         for j in (0, 4, 8):
             xr, yr = project(sensor, propagate(C, motion, np.array([t[i] + q[j]]))[0] @ u[i])
             assert abs(x2[i, j] - xr) < 1e-9 and abs(y2[i, j] - yr) < 1e-9
+
+
+def test_box_max_is_numpys():
+    from starsmear.sim.smear import box_max
+
+    p = np.random.default_rng(6).normal(size=(40, 7, 5))
+    p[3, 2, 1] = np.nan
+    p[5] = -np.inf
+    np.testing.assert_array_equal(box_max(p), p.max(axis=(1, 2)))
+    assert box_max(np.zeros((0, 3, 3))).shape == (0,)
