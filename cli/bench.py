@@ -38,7 +38,7 @@ def add_arguments(p) -> None:
     g.add_argument("--dataset-frames", default="200,1000,2000", metavar="N[,N2,...]",
                    help="sequence lengths of the 1 vs 2 worker runs (default 200,1000,2000)")
     g.add_argument("--frames-repeats", type=int, default=None, metavar="R",
-                   help="repeats of every fresh-process run (default: frames 3, dataset 1)")
+                   help="repeats of every fresh-process run (default: frames 7, dataset 1)")
     g = p.add_argument_group("section calibrate (the reproduction's calibration scan)")
     g.add_argument("--calibrate-frames", type=int, default=40, metavar="N",
                    help="frames of the calibrated cell (default 40)")

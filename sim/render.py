@@ -32,8 +32,9 @@ from .scene import Scene, scene_sensor
 from .sensor import Sensor
 from .smear import (
     accumulate,
-    box_max,
+    boxes,
     draw_paths,
+    on_detector_max,
     path_lengths,
     positions,
     positions_about,
@@ -91,10 +92,24 @@ def star_signal(scene: Scene, sensor: Sensor, *, integrated: bool = True,
                             y_px=paths.y_px[finite])
         idx, rates, u = idx[finite], rates[finite], u[finite]
     flux = rates * T
+    layout = None
+    if len(idx):  # boxes wholly off the detector are not drawn: their peak is 0
+        bx0, by0, nx, ny = boxes(paths, sensor.psf_sigma_px)
+        on = ((bx0 + nx > 0) & (bx0 < sensor.width_px)
+              & (by0 + ny > 0) & (by0 < sensor.height_px))
+        if not np.all(on):
+            paths = type(paths)(t_s=paths.t_s, dt_s=paths.dt_s, x_px=paths.x_px[on],
+                                y_px=paths.y_px[on])
+            idx, flux, u, bx0, by0 = idx[on], flux[on], u[on], bx0[on], by0[on]
+        layout = (bx0, by0, nx, ny)  # every box keeps the size it has among all the stars
     patches, x0, y0 = draw_paths(paths, flux, sensor.psf_sigma_px, exposure_s=T,
-                                 integrated=integrated, row_time_s=tr, cy_rows=sensor.cy_px)
+                                 integrated=integrated, row_time_s=tr, cy_rows=sensor.cy_px,
+                                 layout=layout)
     peak = on_detector_peak(patches, x0, y0, sensor)
     touch = peak > 0
+    if np.all(touch):  # the usual case: no copy of the boxes
+        truth = _truth(scene, sensor, idx, u, flux, peak)
+        return StarSignal(index=idx, patches=patches, x0=x0, y0=y0, truth=truth)
     sel = np.flatnonzero(touch)
     truth = _truth(scene, sensor, idx[sel], u[sel], flux[sel], peak[sel])
     return StarSignal(index=idx[sel], patches=patches[sel], x0=x0[sel], y0=y0[sel], truth=truth)
@@ -103,16 +118,7 @@ def star_signal(scene: Scene, sensor: Sensor, *, integrated: bool = True,
 def on_detector_peak(patches: np.ndarray, x0: np.ndarray, y0: np.ndarray,
                      sensor: Sensor) -> np.ndarray:
     """Brightest on-detector pixel (n,) of each box (0 for a box off the detector)."""
-    W, H = sensor.width_px, sensor.height_px
-    n, ny, nx = patches.shape
-    peak = box_max(patches)
-    edge = ~((x0 >= 0) & (x0 + nx <= W) & (y0 >= 0) & (y0 + ny <= H))
-    if np.any(edge):  # only the on-detector part of a box counts
-        cols = x0[edge, None] + np.arange(nx)[None, :]
-        rows = y0[edge, None] + np.arange(ny)[None, :]
-        ok = (((rows >= 0) & (rows < H))[:, :, None] & ((cols >= 0) & (cols < W))[:, None, :])
-        peak[edge] = np.where(ok, patches[edge], 0.0).max(axis=(1, 2))
-    return peak
+    return on_detector_max(patches, x0, y0, width=sensor.width_px, height=sensor.height_px)
 
 
 def star_rates(scene: Scene, sensor: Sensor, idx: np.ndarray) -> np.ndarray:

@@ -37,7 +37,7 @@ from .psf import pixel_gaussian
 from .sensor import Sensor
 
 __all__ = ["Paths", "positions", "positions_each", "positions_about", "sample_paths", "substep_times", "substep_count", "path_substeps",
-           "draw_paths", "accumulate", "box_max", "path_lengths", "fast_ndtr", "profiles", "profile_table", "table_reach_px",
+           "boxes", "draw_paths", "accumulate", "on_detector_max", "path_lengths", "fast_ndtr", "profiles", "profile_table", "table_reach_px",
            "PHASES", "NSIGMA"]
 
 log = logging.getLogger(__name__)
@@ -156,7 +156,7 @@ def path_substeps(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion, 
         return 1
     tc = np.linspace(t_lo_s, t_hi_s, 33)
     xc, yc = positions(u, C_mid, motion, sensor, tc)
-    seg = np.hypot(np.diff(xc, axis=1), np.diff(yc, axis=1)).sum(axis=1)
+    seg = path_lengths(xc, yc)
     seg = seg[np.isfinite(seg)]
     longest = float(seg.max()) if seg.size else 0.0
     return substep_count(longest, sensor, max_step_px=max_step_px)
@@ -372,10 +372,23 @@ def _direct_profiles(d_px: np.ndarray, npx: int, sigma_px: float, integrated: bo
     return pixel_gaussian(c, sigma_px, integrated=integrated)
 
 
+def boxes(paths: Paths, sigma_px: float, *, nsigma: float = NSIGMA):
+    """First pixel (x0, y0) of each star's box and the common box size (nx, ny): the path's
+    extent plus ``nsigma`` sigma on every side, the largest over the stars."""
+    x, y = paths.x_px, paths.y_px
+    pad = nsigma * sigma_px
+    x0 = np.floor(np.min(x, axis=1) - pad).astype(np.int64)
+    y0 = np.floor(np.min(y, axis=1) - pad).astype(np.int64)
+    nx = int(np.max(np.ceil(np.max(x, axis=1) + pad).astype(np.int64) - x0)) + 1
+    ny = int(np.max(np.ceil(np.max(y, axis=1) + pad).astype(np.int64) - y0)) + 1
+    return x0, y0, nx, ny
+
+
 def draw_paths(paths: Paths, flux_e: np.ndarray, sigma_px: float, *, exposure_s: float,
                integrated: bool = True, row_time_s: float = 0.0, cy_rows: float = 0.0,
-               nsigma: float = NSIGMA, max_chunk: int = 2_000_000):
-    """Draw every star's smeared spot in its own box.
+               nsigma: float = NSIGMA, max_chunk: int = 2_000_000, layout: tuple | None = None):
+    """Draw every star's smeared spot in its own box: ``layout`` = (x0, y0, nx, ny), by
+    default :func:`boxes` of these paths (a caller may pass those of a superset of them).
 
     With more than 4 sub-steps, each sub-step's x and y profiles come from
     the float32 tables of :func:`profiles` (within ~1e-7 of a profile's
@@ -396,11 +409,7 @@ def draw_paths(paths: Paths, flux_e: np.ndarray, sigma_px: float, *, exposure_s:
     flux = np.asarray(flux_e, dtype=float)
     if n == 0:
         return np.zeros((0, 1, 1)), np.zeros(0, int), np.zeros(0, int)
-    pad = nsigma * sigma_px
-    x0 = np.floor(np.min(x, axis=1) - pad).astype(np.int64)
-    y0 = np.floor(np.min(y, axis=1) - pad).astype(np.int64)
-    nx = int(np.max(np.ceil(np.max(x, axis=1) + pad).astype(np.int64) - x0)) + 1
-    ny = int(np.max(np.ceil(np.max(y, axis=1) + pad).astype(np.int64) - y0)) + 1
+    x0, y0, nx, ny = boxes(paths, sigma_px, nsigma=nsigma) if layout is None else layout
     patches = np.empty((n, ny, nx))
     rolling = row_time_s > 0
     if rolling:
@@ -480,25 +489,32 @@ def _weighted_profiles(xval, xslope, yval, yslope, dx, dy, t_s, half_dt, exposur
                     o[r] = o[r] * w[r]
 
 
-def box_max(patches: np.ndarray) -> np.ndarray:
-    """Largest value (n,) of each (ny, nx) box of ``patches`` (compiled; ``max(axis=(1, 2))``,
-    NaN where a box holds one)."""
+def on_detector_max(patches: np.ndarray, x0: np.ndarray, y0: np.ndarray, *, width: int,
+                    height: int) -> np.ndarray:
+    """Largest on-detector value (n,) of each box at (x0, y0): ``max(axis=(1, 2))`` for a box
+    on the detector, the largest of its on-detector pixels and 0 for a box across an edge
+    (0 when none is on it).  Compiled, for finite boxes."""
     p = np.ascontiguousarray(patches, dtype=np.float64)
     out = np.empty(p.shape[0])
-    _box_max(p.reshape(p.shape[0], int(np.prod(p.shape[1:]))), out)
+    _on_detector_max(p, np.ascontiguousarray(x0, dtype=np.int64),
+                     np.ascontiguousarray(y0, dtype=np.int64), width, height, out)
     return out
 
 
-@njit(cache=True, fastmath=False)
-def _box_max(p, out):
-    for i in range(p.shape[0]):
-        m = -np.inf
-        nan = False
-        for j in range(p.shape[1]):
-            v = p[i, j]
-            nan |= v != v
-            m = v if v > m else m
-        out[i] = np.nan if nan else m
+@njit(cache=True, fastmath={"nnan", "nsz"})
+def _on_detector_max(p, x0, y0, width, height, out):
+    # a maximum is exact in any order: the flags only let the reduction vectorise (finite
+    # boxes; the sign of a zero is not kept)
+    n, ny, nx = p.shape
+    for i in range(n):
+        inside = x0[i] >= 0 and x0[i] + nx <= width and y0[i] >= 0 and y0[i] + ny <= height
+        m = -np.inf if inside else 0.0
+        c0, c1 = max(0, -x0[i]), min(nx, width - x0[i])
+        for r in range(max(0, -y0[i]), min(ny, height - y0[i])):
+            row = p[i, r]
+            for c in range(c0, c1):
+                m = row[c] if row[c] > m else m
+        out[i] = m
 
 
 def path_lengths(x_px: np.ndarray, y_px: np.ndarray) -> np.ndarray:

@@ -169,11 +169,19 @@ def test_positions_at_each_stars_instants(motion):
             assert abs(x2[i, j] - xr) < 1e-9 and abs(y2[i, j] - yr) < 1e-9
 
 
-def test_box_max_is_numpys():
-    from starsmear.sim.smear import box_max
+def test_on_detector_max_against_numpy_with_edge_boxes():
+    from starsmear.sim.smear import on_detector_max
 
-    p = np.random.default_rng(6).normal(size=(40, 7, 5))
-    p[3, 2, 1] = np.nan
-    p[5] = -np.inf
-    np.testing.assert_array_equal(box_max(p), p.max(axis=(1, 2)))
-    assert box_max(np.zeros((0, 3, 3))).shape == (0,)
+    rng = np.random.default_rng(6)  # boxes inside, across every edge and fully off
+    n, ny, nx, W, H = 400, 9, 7, 64, 48
+    p = rng.random((n, ny, nx))
+    x0, y0 = rng.integers(-nx - 3, W + 3, n), rng.integers(-ny - 3, H + 3, n)
+    rows = y0[:, None] + np.arange(ny)[None, :]
+    cols = x0[:, None] + np.arange(nx)[None, :]
+    ok = ((rows >= 0) & (rows < H))[:, :, None] & ((cols >= 0) & (cols < W))[:, None, :]
+    want = np.where(ok, p, 0.0).max(axis=(1, 2))  # edges: on-detector pixels and 0
+    inside = ok.all(axis=(1, 2))
+    want[inside] = p[inside].max(axis=(1, 2))
+    assert 0 < inside.sum() < n and (~ok.any(axis=(1, 2))).sum() > 0
+    np.testing.assert_array_equal(on_detector_max(p, x0, y0, width=W, height=H), want)
+    assert on_detector_max(np.zeros((0, 3, 3)), [], [], width=W, height=H).shape == (0,)

@@ -120,7 +120,9 @@ def _kernel_s(sensor, seed: int, repeats: int) -> tuple[float, int]:
 
 
 def run_section(opts: BenchOptions, sensor) -> list[Table]:
-    repeats = opts.frames_repeats or (1 if opts.quick else 3)
+    # 7 repeats: the slope is a difference of two start-up-dominated runs (start-up varies
+    # by ~0.1 s, i.e. ~2.5 ms a frame over 40 frames), so fewer repeats swing by ~3 ms
+    repeats = opts.frames_repeats or (1 if opts.quick else 7)
     lost = find_lost()
     ours: dict[int, list[tuple[float, float]]] = {k: [] for k in SIZES}
     theirs: dict[int, list[tuple[float, float]]] = {k: [] for k in SIZES}
@@ -151,6 +153,11 @@ def run_section(opts: BenchOptions, sensor) -> list[Table]:
              f"Our frames are written under {tempfile.gettempdir()} "
              f"({fs_type(tempfile.gettempdir())}, TMPDIR's folder; LOST keeps its images in "
              "memory): on a disk the file system's CPU time counts in ours."]
+    pairs = sorted((b[0] - a[0]) / (SIZES[1] - SIZES[0]) for a, b in zip(ours[SIZES[0]],
+                                                                        ours[SIZES[1]]))
+    if len(pairs) > 1:
+        notes.append(f"Run to run: the slope of each repeat's own pair of runs spans "
+                     f"{1e3 * pairs[0]:.1f}-{1e3 * pairs[-1]:.1f} ms a frame (ours, wall).")
     if lost is not None:
         l10, l50, ls = _slope(theirs, 0)
         _, _, lcs = _slope(theirs, 1)
