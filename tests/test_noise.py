@@ -245,7 +245,8 @@ def test_fused_detector_chain_is_the_steps_one_by_one(change):
     S[5, 7] = 1e6  # saturates
     org = np.array([[0, 0], [50, 20], [80, 40]])
     stack = np.stack([S[y:y + 16, x:x + 16] for x, y in org])
-    for signal, origins in ((S, None), (stack, org)):
+    odd = np.stack([S[y:y + 15, x:x + 15] for x, y in org])  # 675 pixels: the last pair cut
+    for signal, origins in ((S, None), (stack, org), (odd, org), (S[:63, :95], None)):
         got = detector_chain(signal, s, exposure_s=0.05, rng=np.random.default_rng(1), effects=eff,
                              origins_xy=origins)
         lam = expected_charge(signal, s, exposure_s=0.05, effects=eff, origins_xy=origins)
