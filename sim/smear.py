@@ -386,7 +386,7 @@ def boxes(paths: Paths, sigma_px: float, *, nsigma: float = NSIGMA):
 
 def draw_paths(paths: Paths, flux_e: np.ndarray, sigma_px: float, *, exposure_s: float,
                integrated: bool = True, row_time_s: float = 0.0, cy_rows: float = 0.0,
-               nsigma: float = NSIGMA, max_chunk: int = 2_000_000, layout: tuple | None = None):
+               nsigma: float = NSIGMA, max_chunk: int = 200_000, layout: tuple | None = None):
     """Draw every star's smeared spot in its own box: ``layout`` = (x0, y0, nx, ny), by
     default :func:`boxes` of these paths (a caller may pass those of a superset of them).
 
@@ -395,7 +395,9 @@ def draw_paths(paths: Paths, flux_e: np.ndarray, sigma_px: float, *, exposure_s:
     peak); static and slow paths (K <= 4) are evaluated directly in float64.
     The sum over sub-steps of the outer products is one float64 batched
     matrix product per chunk of stars (float32 accumulation over many
-    sub-steps would add ~4e-7 of the peak).
+    sub-steps would add ~4e-7 of the peak).  A chunk holds about ``max_chunk``
+    profile values (~1.6 MB by default, so that they are still in cache for the
+    product: 8 % faster than 16 MB chunks; the result does not depend on it).
 
     Returns
     -------
