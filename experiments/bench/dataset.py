@@ -6,7 +6,10 @@ end (imports, catalog, cluster start, every FITS file and the index), interleave
 
 * ``--workers 1``: in this process, no cluster (the default);
 * a local Dask cluster of 1 worker (the same code path as 2: Dask's own scaling);
-* ``--workers 2``: a local Dask cluster of 2 workers forked from the warm forkserver.
+* ``--workers 2``: a local Dask cluster of 2 workers forked from the warm forkserver;
+* the machine's ceiling: two plain in-process renders of N/2 frames each, started together
+  (no scheduler, no transfer): the most any 2-worker run can get from these 2 cores, which
+  share memory bandwidth and caches.
 
 Sizes: :attr:`BenchOptions.dataset_frames` (default 200, 1000, 2000; ``--dataset-frames``),
 the scene of the ``frames`` section.  A straight-line fit of wall time against frames gives
@@ -49,10 +52,20 @@ CONFIGS = (  # (label, workers, local cluster)
     ("`--workers 1`: in-process, no cluster", 1, False),
     ("local Dask cluster, 1 worker", 1, True),
     ("`--workers 2`: local Dask cluster, 2 workers", 2, True),
+    ("the machine's ceiling: two in-process renders of N/2 frames at once", 2, False),
 )
 
 
 def _run(frames: int, workers: int, cluster: bool, out: Path, seed: int) -> float:
+    env = {**os.environ, **_ONE_THREAD}
+    if workers == 2 and not cluster:  # no scheduler at all: what 2 cores give this work
+        halves = [(frames // 2, out.with_name("A.fits")), (frames - frames // 2, out)]
+        t0 = time.perf_counter()
+        procs = [subprocess.Popen(ours_command(k, o, seed), stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL, env=env) for k, o in halves]
+        if any(p.wait() for p in procs):
+            raise RuntimeError("a render of the ceiling configuration failed")
+        return time.perf_counter() - t0
     if cluster and workers == 1:
         cmd = [sys.executable, "-c", _CLUSTER1.replace("from ..", "from starsmear.experiments."),
                str(frames), str(seed), str(out)]
@@ -60,7 +73,7 @@ def _run(frames: int, workers: int, cluster: bool, out: Path, seed: int) -> floa
         cmd = ours_command(frames, out, seed) + (["--workers", str(workers)] if workers > 1
                                                  else [])
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, capture_output=True, env={**os.environ, **_ONE_THREAD})
+    subprocess.run(cmd, check=True, capture_output=True, env=env)
     return time.perf_counter() - t0  # wall time: the worker processes' CPU is not the point
 
 
@@ -84,7 +97,8 @@ def run_section(opts: BenchOptions, sensor=None) -> list[Table]:
             m = [statistics.median(t) for t in times]
             med.update({(i, n): v for i, v in enumerate(m)})
             rows = timing_rows(CONFIGS, m, n, [("speed-up, 2 workers vs in-process", 0, 2),
-                                              ("speed-up, 2 workers vs 1-worker cluster", 1, 2)])
+                                              ("speed-up, 2 workers vs 1-worker cluster", 1, 2),
+                                              ("the machine's ceiling vs in-process", 0, 3)])
             tables.append(Table(
                 title=f"{n} frames (median of {repeats})",
                 columns=(f"render --frames {n}", "wall time (s)", "per frame (ms)"),
@@ -98,7 +112,9 @@ def run_section(opts: BenchOptions, sensor=None) -> list[Table]:
             columns=("configuration", "start-up (s)", "per frame (ms)"), rows=rows,
             formats=("", ".2f", ".1f"), align="lrr", level=3,
             notes=(f"marginal speed-up of 2 workers: {fits[0][1] / fits[2][1]:.2f}× against "
-                   f"in-process, {fits[1][1] / fits[2][1]:.2f}× against the 1-worker cluster",)))
+                   f"in-process, {fits[1][1] / fits[2][1]:.2f}× against the 1-worker cluster; "
+                   f"the machine's own ceiling (two plain processes): "
+                   f"{fits[0][1] / fits[3][1]:.2f}×",)))
     log.info("dataset: Dask per-task overhead")
     ovh = task_overhead_s()
     per_frame = fits[0][1] if fits else med[(0, sizes[-1])] / sizes[-1]
