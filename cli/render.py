@@ -56,8 +56,8 @@ def add_arguments(p) -> None:
                    help="render on an existing Dask cluster, tcp://host:port (a shared folder)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted --frames run: only the missing frames")
-    p.add_argument("--chunk-frames", type=int, default=10, metavar="N",
-                   help="frames per task (default 10)")
+    p.add_argument("--chunk-frames", type=int, default=None, metavar="N",
+                   help="frames per task (default: K / (8 workers), within 10-50)")
     p.add_argument("-o", "--output", required=True, metavar="FRAME.fits", help="output FITS file")
     p.add_argument("--png", default=None, metavar="PREVIEW.png",
                    help="also write a PNG preview with the guide stars marked")
@@ -151,7 +151,8 @@ def run(args) -> int:
         raise StarsmearError(f"--frame-interval-ms {interval_ms:g} is shorter than the "
                              f"exposure {exposure_ms:g} ms")
     check_seed(args.seed)
-    validate.whole("--chunk-frames", args.chunk_frames, minimum=1)
+    if args.chunk_frames is not None:
+        validate.whole("--chunk-frames", args.chunk_frames, minimum=1)
     if args.workers is not None:
         validate.whole("--workers", args.workers, minimum=1)
     if args.frames == 1 and (args.resume or args.workers not in (None, 1) or args.scheduler):

@@ -172,14 +172,29 @@ def _task_name(task) -> str:
     return f"f{task[0]:07d}-{task[1]:07d}"
 
 
+def default_chunk_frames(frames: int, workers: int | None) -> int:
+    """Frames per task: about 8 tasks per worker, within 10-50 frames (0.15-0.75 s of work).
+
+    Fewer, longer tasks take less of the scheduler's CPU, which shares the 2 cores with the
+    workers (bench dataset: 2,000 frames on 2 workers took 19.6-21.0 s in tasks of 40
+    frames against 21.7-22.3 s in tasks of 10); 8 per worker keep them evenly loaded.
+    The frames' bytes do not depend on it.
+    """
+    return max(10, min(50, -(-frames // (8 * max(1, workers or 1)))))
+
+
 def render_frames(job: FrameJob, *, workers: int | None = 1, scheduler: str | None = None,
-                  resume: bool = False, chunk_frames: int = 10, progress: bool | None = None,
-                  force_cluster: bool = False, warm_workers: bool = True) -> Path:
+                  resume: bool = False, chunk_frames: int | None = None,
+                  progress: bool | None = None, force_cluster: bool = False,
+                  warm_workers: bool = True) -> Path:
     """Render every frame of ``job`` and write its index; the index's path.
 
     Without ``resume`` an earlier run's parts are discarded (the frames are rewritten);
-    with it, the tasks already finished are kept and only the others run.
+    with it, the tasks already finished are kept and only the others run.  ``chunk_frames``:
+    frames per task, default :func:`default_chunk_frames`.
     """
+    if chunk_frames is None:
+        chunk_frames = default_chunk_frames(job.frames, 2 if scheduler else workers)
     from ..sim.scene import sequence_attitudes, sequence_times
     from .results_io import write_rows
     from .sweep import prepare_parts, resumable, run_task_list

@@ -88,3 +88,11 @@ def test_kill_9_then_resume_and_two_workers_write_the_same_bytes(tmp_path):
     assert _files(killed) == _files(ref)
     assert main(args + ["--workers", "2", "-o", str(dask2 / "F.fits")]) == 0
     assert _files(dask2) == _files(ref)
+
+
+def test_default_chunk_frames():
+    from starsmear.experiments.dataset import default_chunk_frames
+
+    assert default_chunk_frames(2000, 2) == 50 and default_chunk_frames(200, 2) == 13
+    assert default_chunk_frames(5, 1) == 10 and default_chunk_frames(400, 1) == 50
+    assert default_chunk_frames(10 ** 6, None) == 50

@@ -118,7 +118,9 @@ def run_section(opts: BenchOptions, sensor=None) -> list[Table]:
     log.info("dataset: Dask per-task overhead")
     ovh = task_overhead_s()
     per_frame = fits[0][1] if fits else med[(0, sizes[-1])] / sizes[-1]
-    chunk = 10
+    from ..dataset import default_chunk_frames
+
+    chunk = default_chunk_frames(10 ** 6, 100)
     tasks = 1e6 / chunk
     tables.append(Table(title="Overheads and 10^6 frames", columns=(), rows=(), level=3, notes=(
         f"Per frame (one core, end to end): {1e3 * per_frame:.1f} ms. Dask per-task overhead "
