@@ -154,15 +154,18 @@ class StarTable:
         the parallax.
         """
         sel = slice(None) if index is None else index
-        ra, dec = self.ra_rad[sel], self.dec_rad[sel]
         dt = julian_year_tt(epoch) - self.epoch_jyear
-        u0 = self.unit_vectors[sel]
+        u = self.unit_vectors[sel] + dt * self.proper_motion_vectors[sel]
+        return u / np.linalg.norm(u, axis=-1, keepdims=True)
+
+    @cached_property
+    def proper_motion_vectors(self) -> np.ndarray:
+        """(n, 3) rad/yr: mu_a* p + mu_d q of :meth:`unit_vectors_at`, once per catalog."""
+        ra, dec = self.ra_rad, self.dec_rad
         sa, ca, sd, cd = np.sin(ra), np.cos(ra), np.sin(dec), np.cos(dec)
         p = np.stack([-sa, ca, np.zeros_like(ra)], axis=-1)
         q = np.stack([-sd * ca, -sd * sa, cd], axis=-1)
-        mu = (self.pmra_mas_yr[sel, None] * p + self.pmdec_mas_yr[sel, None] * q) * MAS_TO_RAD
-        u = u0 + dt * mu
-        return u / np.linalg.norm(u, axis=-1, keepdims=True)
+        return (self.pmra_mas_yr[:, None] * p + self.pmdec_mas_yr[:, None] * q) * MAS_TO_RAD
 
 
 def _kdtree(table: StarTable):
