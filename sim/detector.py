@@ -19,17 +19,14 @@ noise, no quantisation, no random numbers drawn).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
-from .adc import adc_args, dn_px, quantize
+from .adc import adc_args, quantize
 from .noise import (
     DetectorEffects,
-    charge_args,
-    charge_px,
+    charge_noise_adc,
     cosmic_charge,
     exact_poisson_range,
     expected_charge,
-    normal_charge_px,
     shot_and_read,
     standard_normal,
 )
@@ -78,13 +75,10 @@ def detector_chain(signal_e: np.ndarray, sensor: Sensor, *, exposure_s: float,
     if effects.shot_noise and sr > 0 and not hi > lo and not (
             effects.cosmic_rays and sensor.cosmic_rate_per_cm2_s > 0):
         # every pixel on the normal path and no cosmic rays: the same steps in one pass
-        args = charge_args(signal_e, sensor, exposure_s=T, effects=effects,
-                           origins_xy=origins_xy)
         z = standard_normal(rng, np.shape(signal_e))
-        dn = np.empty(np.shape(signal_e), np.uint16)
-        _charge_noise_adc(*args, z.reshape(-1), np.float32(sr * sr),
-                          *adc_args(sensor, full_well=effects.full_well), dn.reshape(-1))
-        return dn
+        return charge_noise_adc(signal_e, sensor, exposure_s=T, effects=effects, z=z,
+                                read_noise_e=sr, adc=adc_args(sensor, full_well=effects.full_well),
+                                origins_xy=origins_xy)
     lam = expected_charge(signal_e, sensor, exposure_s=T, effects=effects, origins_xy=origins_xy)
     e = shot_and_read(lam, sensor, effects=effects, rng=rng, max_skew=max_skew)
     if effects.cosmic_rays and e.size:
@@ -93,28 +87,3 @@ def detector_chain(signal_e: np.ndarray, sensor: Sensor, *, exposure_s: float,
             e += cr
     return quantize(e, sensor, full_well=effects.full_well)
 
-
-@njit(cache=True, fastmath=False)
-def _charge_noise_adc(signal, org, H, W, bg, add_bg, gain, dark, T, du, add_du, z, s2, scale,
-                      bias, biased, top, dn):
-    """Compiled: steps 1, 2 (normal path) and 4 of the chain, pixel by pixel, with the
-    float32 operations of :func:`sim.noise.expected_charge`, :func:`sim.noise.shot_and_read`
-    and :func:`sim.adc.quantize` (the same bits, without their float32 images)."""
-    m, ny, nx = signal.shape
-    for w in range(m):
-        if org[w, 0] < 0 or org[w, 1] < 0 or org[w, 0] + nx > W or org[w, 1] + ny > H:
-            raise ValueError("a window is not fully on the detector")
-    sf = signal.reshape(-1)
-    gf = gain.reshape(-1)
-    df = dark.reshape(-1)
-    has_gain, has_dark = gain.size > 0, dark.size > 0
-    one = np.float32(1.0)
-    for w in range(m):
-        for r in range(ny):
-            o = np.uint64((w * ny + r) * nx)
-            g = np.uint64((org[w, 1] + r) * W + org[w, 0])
-            for c in range(np.uint64(nx)):
-                lam = charge_px(sf[o + c], add_bg, bg, has_gain, gf[g + c] if has_gain else one,
-                                has_dark, df[g + c] if has_dark else one, T, add_du, du)
-                e = normal_charge_px(z[o + c], lam, s2, False)
-                dn[o + c] = dn_px(e, scale, bias, biased, top)

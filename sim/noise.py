@@ -43,10 +43,11 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .adc import dn_px
 from .sensor import Sensor
 
 __all__ = ["DetectorEffects", "FixedPatterns", "fixed_patterns", "dark_map", "expected_charge",
-           "charge_args", "charge_px", "normal_charge_px",
+           "charge_args", "charge_px", "charge_noise_adc", "normal_charge_px",
            "pixel_variance", "shot_and_read", "standard_normal", "cosmic_charge", "exact_poisson_range",
            "COSMIC_E_PER_PX", "COSMIC_MAX_LENGTH_PX"]
 
@@ -146,14 +147,19 @@ def charge_px(s, add_bg, bg, has_gain, g, has_dark, d, T, add_du, du):
 
 
 @njit(cache=True, fastmath=False)
-def _charge(signal, org, H, W, bg, add_bg, gain, dark, T, du, add_du, out):
+def _charge(signal, org, H, W, bg, add_bg, gain, dark, T, du, add_du, out, z, s2, scale, bias,
+            biased, top, dn):
     """Compiled: lambda of every pixel of the (m, ny, nx) blocks at ``org`` (x, y), in float32.
 
     ``lam = float32(S)``, ``+ bg`` (if ``add_bg``), ``* G`` (if ``gain`` is a
     (H, W) map, not (0, 0)), ``+ D T`` (if ``dark`` is a map) or ``+ du`` (if
     ``add_du``): the float32 operations of numpy's ``lam += bg; lam *= G;
-    lam += D * T`` in that order (:func:`charge_px`).  Flat unsigned indices let the
-    rows vectorise.  Raises ValueError for a block not on the H x W detector.
+    lam += D * T`` in that order (:func:`charge_px`), into ``out``.  With normals ``z``
+    (not empty), each pixel goes on through the normal path of :func:`shot_and_read`
+    and the ADC (:func:`sim.adc.dn_px`: ``scale, bias, biased, top``) into ``dn``
+    instead: the bits of the three steps one by one, without their float32 images
+    (:func:`sim.detector.detector_chain`).  Flat unsigned indices let the rows vectorise.
+    Raises ValueError for a block not on the H x W detector.
     """
     m, ny, nx = signal.shape
     for w in range(m):
@@ -163,16 +169,24 @@ def _charge(signal, org, H, W, bg, add_bg, gain, dark, T, du, add_du, out):
     gf = gain.reshape(-1)
     df = dark.reshape(-1)
     of = out.reshape(-1)
-    has_gain, has_dark = gain.size > 0, dark.size > 0
+    has_gain, has_dark, fused = gain.size > 0, dark.size > 0, z.size > 0
     one = np.float32(1.0)
     for w in range(m):
         for r in range(ny):
             o = np.uint64((w * ny + r) * nx)
             g = np.uint64((org[w, 1] + r) * W + org[w, 0])
             for c in range(np.uint64(nx)):
-                of[o + c] = charge_px(sf[o + c], add_bg, bg, has_gain,
-                                      gf[g + c] if has_gain else one, has_dark,
-                                      df[g + c] if has_dark else one, T, add_du, du)
+                lam = charge_px(sf[o + c], add_bg, bg, has_gain, gf[g + c] if has_gain else one,
+                                has_dark, df[g + c] if has_dark else one, T, add_du, du)
+                if fused:
+                    dn[o + c] = dn_px(normal_charge_px(z[o + c], lam, s2, False), scale, bias,
+                                      biased, top)
+                else:
+                    of[o + c] = lam
+
+
+_NO_NORMALS = np.zeros(0, np.float32)
+_NO_DN = np.zeros(0, np.uint16)
 
 
 def charge_args(signal_e: np.ndarray, sensor: Sensor, *, exposure_s: float,
@@ -221,8 +235,23 @@ def expected_charge(signal_e: np.ndarray, sensor: Sensor, *, exposure_s: float,
     args = charge_args(signal_e, sensor, exposure_s=exposure_s, effects=effects,
                        origins_xy=origins_xy)
     lam = np.empty(np.shape(signal_e), np.float32)
-    _charge(*args, lam.reshape(args[0].shape))
+    _charge(*args, lam.reshape(args[0].shape), _NO_NORMALS, np.float32(0.0), np.float32(1.0),
+            np.float32(0.0), False, np.float32(0.0), _NO_DN)
     return lam
+
+
+def charge_noise_adc(signal_e: np.ndarray, sensor: Sensor, *, exposure_s: float,
+                     effects: DetectorEffects, z: np.ndarray, read_noise_e: float, adc: tuple,
+                     origins_xy=None) -> np.ndarray:
+    """uint16 grey levels of :func:`expected_charge`, then :func:`shot_and_read`'s normal path
+    with the normals ``z`` (every pixel), then the ADC ``adc`` (:func:`sim.adc.adc_args`),
+    in one compiled pass (:func:`_charge`)."""
+    args = charge_args(signal_e, sensor, exposure_s=exposure_s, effects=effects,
+                       origins_xy=origins_xy)
+    dn = np.empty(np.shape(signal_e), np.uint16)
+    _charge(*args, np.zeros((0, 0, 0), np.float32), np.ascontiguousarray(z).reshape(-1),
+            np.float32(read_noise_e * read_noise_e), *adc, dn.reshape(-1))
+    return dn
 
 
 def pixel_variance(signal_e, background_e=0.0, *, read_noise_e: float,

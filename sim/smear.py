@@ -315,19 +315,27 @@ def profiles(d_px: np.ndarray, npx: int, sigma_px: float, *, integrated: bool = 
 
 @njit(cache=True, fastmath=False)
 def _profiles_kernel(val, slope, d, out):
-    """Compiled :func:`profiles`: per centre, the phase row p and fraction t of the table,
-    ``out = val[p, start:start + npx] + slope[p, ...] * t`` in the table's precision (the
+    """Compiled :func:`profiles`: row i of ``out`` is :func:`_table_row` of centre d[i] (the
     operations, and so the bits, of the numpy expression it replaces:
     ``s = slope[p, start]; s *= t.astype(dtype); out = val[p, start] + s``)."""
-    npx = out.shape[1]
     for i in range(d.shape[0]):
-        m = math.floor(d[i])
-        q = (d[i] - m) * PHASES
-        p = min(int(q), PHASES - 1)
-        t = val.dtype.type(q - p)
-        start = (npx - 1) - int(m)  # column of pixel 0
-        for c in range(npx):
-            out[i, c] = val[p, start + c] + slope[p, start + c] * t
+        _table_row(val, slope, d[i], out[i])
+
+
+@njit(inline="always")
+def _table_row(val, slope, d, o):
+    """o[c] = val[p, start + c] + slope[p, start + c] t in the table's precision: the phase
+    row p and fraction t of a centre ``d`` in box coordinates, ``start`` the table column of
+    the box's pixel 0.  Rows are taken as slices so that the loop vectorises."""
+    npx = o.shape[0]
+    m = math.floor(d)
+    q = (d - m) * PHASES
+    p = min(int(q), PHASES - 1)
+    t = val.dtype.type(q - p)
+    start = (npx - 1) - int(m)
+    v, s = val[p, start:start + npx], slope[p, start:start + npx]
+    for c in range(npx):
+        o[c] = v[c] + s[c] * t
 
 
 def _row_weights(rows: np.ndarray, t_s: np.ndarray, dt_s: float, *, exposure_s: float,
@@ -454,7 +462,7 @@ def _weighted_profiles(xval, xslope, yval, yslope, dx, dy, t_s, half_dt, exposur
     matrices the numpy expressions gave, without their float32 / float64 temporaries.
     Rows of the tables are taken as slices so that the inner loops vectorise."""
     m, K = dx.shape
-    nx, ny = gx.shape[2], gy.shape[2]
+    ny = gy.shape[2]
     half_T = exposure_s / 2
     t_row = np.empty(ny)
     w = np.empty(ny)
@@ -463,24 +471,9 @@ def _weighted_profiles(xval, xslope, yval, yslope, dx, dy, t_s, half_dt, exposur
             for r in range(ny):
                 t_row[r] = (np.float64(y0[i] + r) - cy_rows) * row_time_s
         for k in range(K):
-            d = dx[i, k]
-            f = math.floor(d)
-            q = (d - f) * PHASES
-            p = min(int(q), PHASES - 1)
-            t = np.float32(q - p)
-            start = (nx - 1) - int(f)
-            v, s, o = xval[p, start:start + nx], xslope[p, start:start + nx], gx[i, k]
-            for c in range(nx):
-                o[c] = np.float64(v[c] + s[c] * t)
-            d = dy[i, k]
-            f = math.floor(d)
-            q = (d - f) * PHASES
-            p = min(int(q), PHASES - 1)
-            t = np.float32(q - p)
-            start = (ny - 1) - int(f)
-            v, s, o = yval[p, start:start + ny], yslope[p, start:start + ny], gy[i, k]
-            for r in range(ny):
-                o[r] = np.float64(v[r] + s[r] * t)
+            _table_row(xval, xslope, dx[i, k], gx[i, k])  # float32 values, widened
+            o = gy[i, k]
+            _table_row(yval, yslope, dy[i, k], o)
             if rolling:
                 a_lo = t_s[k] - half_dt
                 a_hi = t_s[k] + half_dt
