@@ -157,6 +157,12 @@ def run(args) -> int:
         validate.whole("--workers", args.workers, minimum=1)
     if args.frames == 1 and (args.resume or args.workers not in (None, 1) or args.scheduler):
         raise StarsmearError("--workers, --scheduler and --resume go with --frames K > 1")
+    if args.frames > 1 and (args.workers or 1) > 1 and not args.scheduler:
+        from ..experiments.sweep import start_warm_forkserver
+
+        # now, not when the tasks start: its ~1.9 s warm-up is the local cluster's start-up,
+        # and this process has ~0.7 s of its own before it (a server running is kept)
+        start_warm_forkserver("render")
 
     from ..catalog.stars import julian_year_tt
 
