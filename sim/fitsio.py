@@ -23,6 +23,7 @@ from __future__ import annotations
 import io
 import json
 import logging
+import math
 import warnings
 from functools import lru_cache
 from pathlib import Path
@@ -144,6 +145,8 @@ def card_image(keyword: str, value, comment: str = "") -> str | None:
     if not isinstance(value, (bool, int, float, str)) or isinstance(value, str) and not (
             value.isascii() and value.isprintable()):
         return None
+    if isinstance(value, float) and not math.isfinite(value):
+        return None  # astropy refuses NaN and infinities: let it say so
     if comment and not (comment.isascii() and comment.isprintable()):
         return None
     text = f"{keyword:8}= {_format_value(value)}" + (f" / {comment}" if comment else "")

@@ -132,6 +132,10 @@ def test_card_image_is_astropys_card_or_declines():
     assert declined < len(values) * len(comments) // 2  # it formats most cards itself
     assert card_image("HIERARCH SENSOR X", 1.0) is None and card_image("lower", 1) is None
     assert card_image("BUNIT", "caf\u00e9") is None and card_image("KEY", np.float32(1)) is None
+    for bad in (float("nan"), float("inf"), -float("inf")):  # astropy refuses them: so do we
+        assert card_image("EXPTIME", bad) is None
+        with pytest.raises(ValueError):
+            fits.Card("EXPTIME", bad)
 
 
 def test_cached_cards_tell_zero_from_minus_zero(tmp_path):
