@@ -488,7 +488,7 @@ def on_detector_max(patches: np.ndarray, x0: np.ndarray, y0: np.ndarray, *, widt
                     height: int) -> np.ndarray:
     """Largest on-detector value (n,) of each box at (x0, y0): ``max(axis=(1, 2))`` for a box
     on the detector, the largest of its on-detector pixels and 0 for a box across an edge
-    (0 when none is on it).  Compiled, for finite boxes."""
+    (0 when none is on it); NaN where an on-detector pixel is NaN.  Compiled."""
     p = np.ascontiguousarray(patches, dtype=np.float64)
     out = np.empty(p.shape[0])
     _on_detector_max(p, np.ascontiguousarray(x0, dtype=np.int64),
@@ -496,20 +496,21 @@ def on_detector_max(patches: np.ndarray, x0: np.ndarray, y0: np.ndarray, *, widt
     return out
 
 
-@njit(cache=True, fastmath={"nnan", "nsz"})
+@njit(cache=True, fastmath=False)
 def _on_detector_max(p, x0, y0, width, height, out):
-    # a maximum is exact in any order: the flags only let the reduction vectorise (finite
-    # boxes; the sign of a zero is not kept)
     n, ny, nx = p.shape
     for i in range(n):
         inside = x0[i] >= 0 and x0[i] + nx <= width and y0[i] >= 0 and y0[i] + ny <= height
         m = -np.inf if inside else 0.0
+        nan = False
         c0, c1 = max(0, -x0[i]), min(nx, width - x0[i])
         for r in range(max(0, -y0[i]), min(ny, height - y0[i])):
             row = p[i, r]
             for c in range(c0, c1):
-                m = row[c] if row[c] > m else m
-        out[i] = m
+                v = row[c]
+                nan |= v != v
+                m = v if v > m else m
+        out[i] = np.nan if nan else m  # as numpy's max: a NaN on the detector wins
 
 
 def path_lengths(x_px: np.ndarray, y_px: np.ndarray) -> np.ndarray:

@@ -175,7 +175,9 @@ def test_on_detector_max_against_numpy_with_edge_boxes():
     rng = np.random.default_rng(6)  # boxes inside, across every edge and fully off
     n, ny, nx, W, H = 400, 9, 7, 64, 48
     p = rng.random((n, ny, nx))
+    p[7, 4, 3] = np.nan  # NaN propagates as in numpy's max (where it is on the detector)
     x0, y0 = rng.integers(-nx - 3, W + 3, n), rng.integers(-ny - 3, H + 3, n)
+    x0[7], y0[7] = 10, 10
     rows = y0[:, None] + np.arange(ny)[None, :]
     cols = x0[:, None] + np.arange(nx)[None, :]
     ok = ((rows >= 0) & (rows < H))[:, :, None] & ((cols >= 0) & (cols < W))[:, None, :]
