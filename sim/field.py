@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,8 +38,10 @@ class FieldStars:
                           b_v=self.b_v[sel], teff_k=self.teff_k[sel], u_icrs=self.u_icrs[sel])
 
 
+@functools.lru_cache(maxsize=16)
 def _field_radius(sensor: Sensor) -> float:
-    """Largest angle between the boresight and a detector corner (distortion included)."""
+    """Largest angle between the boresight and a detector corner (distortion included);
+    cached: a function of the sensor's values (equal sensors share it)."""
     xs = np.array([-0.5, sensor.width_px - 0.5])
     ys = np.array([-0.5, sensor.height_px - 0.5])
     gx, gy = np.meshgrid(np.linspace(xs[0], xs[1], 9), np.linspace(ys[0], ys[1], 9))

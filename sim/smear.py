@@ -385,11 +385,31 @@ def boxes(paths: Paths, sigma_px: float, *, nsigma: float = NSIGMA):
     extent plus ``nsigma`` sigma on every side, the largest over the stars."""
     x, y = paths.x_px, paths.y_px
     pad = nsigma * sigma_px
-    x0 = np.floor(np.min(x, axis=1) - pad).astype(np.int64)
-    y0 = np.floor(np.min(y, axis=1) - pad).astype(np.int64)
-    nx = int(np.max(np.ceil(np.max(x, axis=1) + pad).astype(np.int64) - x0)) + 1
-    ny = int(np.max(np.ceil(np.max(y, axis=1) + pad).astype(np.int64) - y0)) + 1
+    ext = np.empty((4, x.shape[0]))  # min x, max x, min y, max y of each path (compiled)
+    _extents(x, y, ext)
+    x0 = np.floor(ext[0] - pad).astype(np.int64)
+    y0 = np.floor(ext[2] - pad).astype(np.int64)
+    nx = int(np.max(np.ceil(ext[1] + pad).astype(np.int64) - x0)) + 1
+    ny = int(np.max(np.ceil(ext[3] + pad).astype(np.int64) - y0)) + 1
     return x0, y0, nx, ny
+
+
+@njit(cache=True, fastmath=False)
+def _extents(x, y, ext):
+    """ext[:, i] = min, max of x[i] and of y[i] (as numpy's min / max: NaN if one is NaN)."""
+    for i in range(x.shape[0]):
+        a, b, c, d = np.inf, -np.inf, np.inf, -np.inf
+        nx_, ny_ = False, False
+        for k in range(x.shape[1]):
+            u, v = x[i, k], y[i, k]
+            nx_ |= u != u
+            ny_ |= v != v
+            a = u if u < a else a
+            b = u if u > b else b
+            c = v if v < c else c
+            d = v if v > d else d
+        ext[0, i], ext[1, i] = (np.nan, np.nan) if nx_ else (a, b)
+        ext[2, i], ext[3, i] = (np.nan, np.nan) if ny_ else (c, d)
 
 
 def draw_paths(paths: Paths, flux_e: np.ndarray, sigma_px: float, *, exposure_s: float,

@@ -187,3 +187,22 @@ def test_on_detector_max_against_numpy_with_edge_boxes():
     assert 0 < inside.sum() < n and (~ok.any(axis=(1, 2))).sum() > 0
     np.testing.assert_array_equal(on_detector_max(p, x0, y0, width=W, height=H), want)
     assert on_detector_max(np.zeros((0, 3, 3)), [], [], width=W, height=H).shape == (0,)
+
+
+def test_boxes_against_numpy():
+    from starsmear.sim.smear import boxes
+
+    rng = np.random.default_rng(8)
+    x, y = rng.normal(50, 20, (30, 17)), rng.normal(40, 9, (30, 17))
+    x[3, 5] = np.nan
+    p = Paths(t_s=np.zeros(17), dt_s=1.0, x_px=x.T.copy().T, y_px=y)  # a strided view too
+    with np.errstate(invalid="ignore"):  # the NaN path's box is undefined, as before
+        x0, y0, nx, ny = boxes(p, 0.9, nsigma=6.0)
+    ok = np.isfinite(x).all(axis=1)
+    want_x0 = np.floor(np.min(x, axis=1) - 5.4)
+    np.testing.assert_array_equal(x0[ok], want_x0[ok].astype(np.int64))
+    np.testing.assert_array_equal(y0, np.floor(np.min(y, axis=1) - 5.4).astype(np.int64))
+    assert ny == int(np.max(np.ceil(np.max(y, axis=1) + 5.4).astype(np.int64) - y0)) + 1
+    q = Paths(t_s=np.zeros(17), dt_s=1.0, x_px=x[ok], y_px=y[ok])
+    assert boxes(q, 0.9)[2] == int(np.max(np.ceil(np.max(x[ok], axis=1) + 5.4).astype(np.int64)
+                                          - want_x0[ok].astype(np.int64))) + 1
