@@ -178,9 +178,12 @@ def default_chunk_frames(frames: int, workers: int | None) -> int:
     Fewer, longer tasks take less of the scheduler's CPU, which shares the 2 cores with the
     workers (bench dataset: 2,000 frames on 2 workers took 19.6-21.0 s in tasks of 40
     frames against 21.7-22.3 s in tasks of 10); 8 per worker keep them evenly loaded.
-    The frames' bytes do not depend on it.
+    The frames' bytes do not depend on it.  ``workers`` None (an external cluster of unknown
+    size): 10, the smallest.
     """
-    return max(10, min(50, -(-frames // (8 * max(1, workers or 1)))))
+    if workers is None:
+        return 10
+    return max(10, min(50, -(-frames // (8 * max(1, workers)))))
 
 
 def render_frames(job: FrameJob, *, workers: int | None = 1, scheduler: str | None = None,
@@ -194,7 +197,7 @@ def render_frames(job: FrameJob, *, workers: int | None = 1, scheduler: str | No
     frames per task, default :func:`default_chunk_frames`.
     """
     if chunk_frames is None:
-        chunk_frames = default_chunk_frames(job.frames, 2 if scheduler else workers)
+        chunk_frames = default_chunk_frames(job.frames, None if scheduler else workers or 1)
     from ..sim.scene import sequence_attitudes, sequence_times
     from .results_io import write_rows
     from .sweep import prepare_parts, resumable, run_task_list

@@ -86,4 +86,3 @@ def detector_chain(signal_e: np.ndarray, sensor: Sensor, *, exposure_s: float,
         if cr is not None:
             e += cr
     return quantize(e, sensor, full_well=effects.full_well)
-

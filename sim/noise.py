@@ -47,7 +47,7 @@ from .adc import dn_px
 from .sensor import Sensor
 
 __all__ = ["DetectorEffects", "FixedPatterns", "fixed_patterns", "dark_map", "expected_charge",
-           "charge_args", "charge_px", "charge_noise_adc", "normal_charge_px",
+           "charge_noise_adc",
            "pixel_variance", "shot_and_read", "standard_normal", "cosmic_charge", "exact_poisson_range",
            "COSMIC_E_PER_PX", "COSMIC_MAX_LENGTH_PX"]
 
@@ -132,7 +132,7 @@ def dark_map(sensor: Sensor, *, dark: bool, dsnu: bool, hot: bool) -> np.ndarray
 
 
 @njit(inline="always")
-def charge_px(s, add_bg, bg, has_gain, g, has_dark, d, T, add_du, du):
+def _charge_px(s, add_bg, bg, has_gain, g, has_dark, d, T, add_du, du):
     """lambda of one pixel from its star electrons ``s`` (float32 operations, in order)."""
     v = np.float32(s)
     if add_bg:
@@ -154,7 +154,7 @@ def _charge(signal, org, H, W, bg, add_bg, gain, dark, T, du, add_du, out, z, s2
     ``lam = float32(S)``, ``+ bg`` (if ``add_bg``), ``* G`` (if ``gain`` is a
     (H, W) map, not (0, 0)), ``+ D T`` (if ``dark`` is a map) or ``+ du`` (if
     ``add_du``): the float32 operations of numpy's ``lam += bg; lam *= G;
-    lam += D * T`` in that order (:func:`charge_px`), into ``out``.  With normals ``z``
+    lam += D * T`` in that order (:func:`_charge_px`), into ``out``.  With normals ``z``
     (not empty), each pixel goes on through the normal path of :func:`shot_and_read`
     and the ADC (:func:`sim.adc.dn_px`: ``scale, bias, biased, top``) into ``dn``
     instead: the bits of the three steps one by one, without their float32 images
@@ -176,10 +176,10 @@ def _charge(signal, org, H, W, bg, add_bg, gain, dark, T, du, add_du, out, z, s2
             o = np.uint64((w * ny + r) * nx)
             g = np.uint64((org[w, 1] + r) * W + org[w, 0])
             for c in range(np.uint64(nx)):
-                lam = charge_px(sf[o + c], add_bg, bg, has_gain, gf[g + c] if has_gain else one,
+                lam = _charge_px(sf[o + c], add_bg, bg, has_gain, gf[g + c] if has_gain else one,
                                 has_dark, df[g + c] if has_dark else one, T, add_du, du)
                 if fused:
-                    dn[o + c] = dn_px(normal_charge_px(z[o + c], lam, s2, False), scale, bias,
+                    dn[o + c] = dn_px(_normal_charge_px(z[o + c], lam, s2, False), scale, bias,
                                       biased, top)
                 else:
                     of[o + c] = lam
@@ -189,7 +189,7 @@ _NO_NORMALS = np.zeros(0, np.float32)
 _NO_DN = np.zeros(0, np.uint16)
 
 
-def charge_args(signal_e: np.ndarray, sensor: Sensor, *, exposure_s: float,
+def _charge_args(signal_e: np.ndarray, sensor: Sensor, *, exposure_s: float,
                 effects: DetectorEffects, origins_xy=None) -> tuple:
     """The arguments of :func:`_charge` after ``out``: (blocks, org, H, W, bg, add_bg, gain,
     dark, T, du, add_du) for :func:`expected_charge` (and the fused detector chain)."""
@@ -232,7 +232,7 @@ def expected_charge(signal_e: np.ndarray, sensor: Sensor, *, exposure_s: float,
     ValueError
         For a window not fully on the detector.
     """
-    args = charge_args(signal_e, sensor, exposure_s=exposure_s, effects=effects,
+    args = _charge_args(signal_e, sensor, exposure_s=exposure_s, effects=effects,
                        origins_xy=origins_xy)
     lam = np.empty(np.shape(signal_e), np.float32)
     _charge(*args, lam.reshape(args[0].shape), _NO_NORMALS, np.float32(0.0), np.float32(1.0),
@@ -246,7 +246,7 @@ def charge_noise_adc(signal_e: np.ndarray, sensor: Sensor, *, exposure_s: float,
     """uint16 grey levels of :func:`expected_charge`, then :func:`shot_and_read`'s normal path
     with the normals ``z`` (every pixel), then the ADC ``adc`` (:func:`sim.adc.adc_args`),
     in one compiled pass (:func:`_charge`)."""
-    args = charge_args(signal_e, sensor, exposure_s=exposure_s, effects=effects,
+    args = _charge_args(signal_e, sensor, exposure_s=exposure_s, effects=effects,
                        origins_xy=origins_xy)
     dn = np.empty(np.shape(signal_e), np.uint16)
     _charge(*args, np.zeros((0, 0, 0), np.float32), np.ascontiguousarray(z).reshape(-1),
@@ -348,7 +348,7 @@ _S3, _S5, _S7, _S9 = (_F32((-1) ** k / math.factorial(2 * k + 1)) for k in range
 _C2, _C4, _C6, _C8, _C10 = (_F32((-1) ** k / math.factorial(2 * k)) for k in range(1, 6))
 _L3, _L5, _L7, _L9 = (_F32(2.0 / k) for k in (3, 5, 7, 9))
 _LN2, _SQRT2 = _F32(math.log(2.0)), _F32(math.sqrt(2.0))
-_OCTANT = _F32((math.pi / 4) * 2.0 ** -29)  # radians per unit of the angle's low 29 bits
+_OCTANT = _F32((math.pi / 4) * 2.0 ** -29)  # radians per unit of the folded angle (<= 2^29)
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -410,11 +410,11 @@ def _normal_charge(lam, s2, whole, z):
     The float32 operations of numpy's ``sd = lam + s2; sqrt(sd); z *= sd; z += lam``.
     """
     for i in range(np.uint64(z.shape[0])):
-        z[i] = normal_charge_px(z[i], lam[i], s2, whole)
+        z[i] = _normal_charge_px(z[i], lam[i], s2, whole)
 
 
 @njit(inline="always")
-def normal_charge_px(z, lam, s2, whole):
+def _normal_charge_px(z, lam, s2, whole):
     """One pixel of :func:`_normal_charge` (float32)."""
     v = z * np.sqrt(lam + s2) + lam
     if whole:

@@ -88,8 +88,7 @@ def star_signal(scene: Scene, sensor: Sensor, *, integrated: bool = True,
                          t_hi_s=T / 2 + R)
     finite = np.all(np.isfinite(paths.x_px) & np.isfinite(paths.y_px), axis=1)
     if not np.all(finite):
-        paths = type(paths)(t_s=paths.t_s, dt_s=paths.dt_s, x_px=paths.x_px[finite],
-                            y_px=paths.y_px[finite])
+        paths = paths.select(finite)
         idx, rates, u = idx[finite], rates[finite], u[finite]
     flux = rates * T
     layout = None
@@ -98,8 +97,7 @@ def star_signal(scene: Scene, sensor: Sensor, *, integrated: bool = True,
         on = ((bx0 + nx > 0) & (bx0 < sensor.width_px)
               & (by0 + ny > 0) & (by0 < sensor.height_px))
         if not np.all(on):
-            paths = type(paths)(t_s=paths.t_s, dt_s=paths.dt_s, x_px=paths.x_px[on],
-                                y_px=paths.y_px[on])
+            paths = paths.select(on)
             idx, flux, u, bx0, by0 = idx[on], flux[on], u[on], bx0[on], by0[on]
         layout = (bx0, by0, nx, ny)  # every box keeps the size it has among all the stars
     patches, x0, y0 = draw_paths(paths, flux, sensor.psf_sigma_px, exposure_s=T,

@@ -61,6 +61,10 @@ class Paths:
     x_px: np.ndarray
     y_px: np.ndarray
 
+    def select(self, keep) -> Paths:
+        """The paths of the stars ``keep`` (a mask or indices)."""
+        return Paths(t_s=self.t_s, dt_s=self.dt_s, x_px=self.x_px[keep], y_px=self.y_px[keep])
+
 
 def positions(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion, sensor: Sensor,
               t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -364,10 +368,15 @@ def _row_weights_kernel(rows, t_s, half_dt, exposure_s, row_time_s, cy_rows, out
             a_hi = t_s[k] + half_dt
             for y in range(rows.shape[1]):
                 t_row = (rows[c, y] - cy_rows) * row_time_s
-                lo = max(a_lo, t_row - half_T)
-                hi = min(a_hi, t_row + half_T)
-                d = hi - lo
-                out[c, k, y] = (d if d > 0.0 else 0.0) / exposure_s
+                out[c, k, y] = _overlap(a_lo, a_hi, t_row, half_T, exposure_s)
+
+
+@njit(inline="always")
+def _overlap(a_lo, a_hi, t_row, half_T, exposure_s):
+    """Fraction of the exposure that the sub-step [a_lo, a_hi] spends in the window of the
+    row read at t_row: clip(min(a_hi, t_row + T/2) - max(a_lo, t_row - T/2), 0) / T."""
+    d = min(a_hi, t_row + half_T) - max(a_lo, t_row - half_T)
+    return (d if d > 0.0 else 0.0) / exposure_s
 
 
 #: Paths with at most this many sub-steps are evaluated directly (exact normal CDF, float64).
@@ -498,8 +507,7 @@ def _weighted_profiles(xval, xslope, yval, yslope, dx, dy, t_s, half_dt, exposur
                 a_lo = t_s[k] - half_dt
                 a_hi = t_s[k] + half_dt
                 for r in range(ny):
-                    span = min(a_hi, t_row[r] + half_T) - max(a_lo, t_row[r] - half_T)
-                    w[r] = (span if span > 0.0 else 0.0) / exposure_s
+                    w[r] = _overlap(a_lo, a_hi, t_row[r], half_T, exposure_s)
                 for r in range(ny):
                     o[r] = o[r] * w[r]
 

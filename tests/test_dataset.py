@@ -95,4 +95,4 @@ def test_default_chunk_frames():
 
     assert default_chunk_frames(2000, 2) == 50 and default_chunk_frames(200, 2) == 13
     assert default_chunk_frames(5, 1) == 10 and default_chunk_frames(400, 1) == 50
-    assert default_chunk_frames(10 ** 6, None) == 50
+    assert default_chunk_frames(10 ** 6, 100) == 50 and default_chunk_frames(10 ** 6, None) == 10
