@@ -33,8 +33,15 @@ def solve_wahba(body: np.ndarray, ref: np.ndarray, weights: np.ndarray | None = 
     w = np.ones(len(body)) if weights is None else np.asarray(weights, dtype=float)
     B = (w[:, None] * body).T @ ref
     U, _, Vt = np.linalg.svd(B)
-    d = np.linalg.det(U) * np.linalg.det(Vt)
-    return U @ np.diag([1.0, 1.0, d]) @ Vt
+    d = _det3(U) * _det3(Vt)
+    return (U * np.array([1.0, 1.0, d])) @ Vt
+
+
+def _det3(a: np.ndarray) -> float:
+    """The determinant of a 3 x 3 rotation or reflection (+-1: no pivoting needed)."""
+    return float(a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1])
+                 - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0])
+                 + a[0, 2] * (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]))
 
 
 def attitude_error_arcsec(C_est: np.ndarray, C_true: np.ndarray) -> tuple[float, float]:

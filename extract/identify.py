@@ -125,47 +125,20 @@ def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, 
     C = solve_wahba(body, ref, w)
     dof = max(1, 2 * len(body) - 3)
     if cov_px is not None and xy is not None and sensor is not None and len(body) >= 3:
-        from scipy.spatial.transform import Rotation
-
+        from ..sim.camera import camera_constants
+        from ._fit_kernels import gauss_newton_attitude
         from .streakfield import streak_jacobian
 
-        R0 = np.array(cov_px, dtype=float)
-        R = R0.copy()
-        use = np.ones(len(body), bool)
+        xy = np.ascontiguousarray(xy, dtype=float)
         # px per rad of rotation, at the measured positions for the steps (it changes by
         # ~1e-4 of itself per px: the steps' direction, not their fixed point), at the
-        # fitted ones for the covariance below
+        # fitted ones for the covariance below; the steps compiled (extract._fit_kernels)
         J = streak_jacobian(sensor, xy[:, 0], xy[:, 1], 1.0)
-        for it in range(4 if along is not None else 2):
-            Rinv = np.linalg.inv(R) * use[:, None, None]     # outliers (below) weigh nothing
-            px, py = project(sensor, ref @ C.T)
-            r = xy - np.stack([px, py], axis=1)
-            JR = np.einsum("nki,nkl->nil", J, Rinv)              # J^T R^-1 (n, 3, 2)
-            F = np.einsum("nil,nlj->ij", JR, J)
-            g = np.einsum("nil,nl->i", JR, r)
-            d = np.linalg.solve(F, g)
-            C = Rotation.from_rotvec(-d).as_matrix() @ C
-            if along is not None and it >= 1 and len(body) >= 6:
-                # the residuals' own scale along and across the streaks
-                px, py = project(sensor, ref @ C.T)
-                r = xy - np.stack([px, py], axis=1)
-                u = np.asarray(along, float)
-                v = np.stack([-u[:, 1], u[:, 0]], axis=1)
-                ra, rc = np.sum(r * u, axis=1), np.sum(r * v, axis=1)
-                va = np.einsum("ni,nij,nj->n", u, R0, u)
-                vc = np.einsum("ni,nij,nj->n", v, R0, v)
-                k = max(1.5, float(use.sum()) - 1.5)
-                ka = max(1.0, float(np.sum((ra * ra / va)[use])) / k)
-                kc = max(1.0, float(np.sum((rc * rc / vc)[use])) / k)
-                R = R0 + (ka - 1) * va[:, None, None] * np.einsum("ni,nj->nij", u, u) \
-                    + (kc - 1) * vc[:, None, None] * np.einsum("ni,nj->nij", v, v)
-                # a star 4 sigma off its catalog position (a blend, a cosmic-ray hit on it,
-                # a near neighbour matched instead) leaves the fit
-                d2 = ra * ra / (ka * va) + rc * rc / (kc * vc)
-                if it == 1:
-                    use = d2 <= 16.0
-                    if use.sum() < max(6, len(body) // 2):
-                        use = np.ones(len(body), bool)
+        u = np.zeros((0, 2)) if along is None else np.ascontiguousarray(along, dtype=float)
+        C, R, use = gauss_newton_attitude(
+            np.ascontiguousarray(ref, dtype=float), C, xy,
+            np.ascontiguousarray(cov_px, dtype=float), J, u, camera_constants(sensor),
+            4 if along is not None else 2)
         px, py = project(sensor, ref @ C.T)
         r = xy - np.stack([px, py], axis=1)
         J = streak_jacobian(sensor, px, py, 1.0)
@@ -173,16 +146,24 @@ def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, 
         F = np.einsum("nki,nkl,nlj->ij", J, Rinv, J)
         chi2 = float(np.einsum("ni,nij,nj->", r, Rinv, r)) / max(1, 2 * int(use.sum()) - 3)
         P = np.linalg.inv(F)
+        res = _cross_norm(body, ref @ C.T)
     else:
-        F = np.einsum("n,nij->ij", w, np.eye(3)[None] - np.einsum("ni,nj->nij", body, body))
+        F = np.eye(3) * w.sum() - (w[:, None] * body).T @ body     # sum w (I - b b^T)
         try:
             P = np.linalg.inv(F)
         except np.linalg.LinAlgError:
             P = np.full((3, 3), np.nan)
-        res = np.linalg.norm(np.cross(body, ref @ C.T), axis=1)
+        res = _cross_norm(body, ref @ C.T)
         chi2 = float(np.sum(w * res * res)) / dof
-    res = np.linalg.norm(np.cross(body, ref @ C.T), axis=1)
     return C, P * max(1.0, chi2), float(np.sqrt(np.mean(res * res)))
+
+
+def _cross_norm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """|a_i x b_i| of (n, 3) arrays (np.cross written out: its overhead was the cost)."""
+    cx = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    cy = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    cz = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return np.sqrt(cx * cx + cy * cy + cz * cz)
 
 
 def _image_patterns(n: int):
@@ -282,7 +263,7 @@ def identify(x: np.ndarray, y: np.ndarray, brightness: np.ndarray, sigma_px: np.
             ref = cu[ci][perm]
             body = bt[q]
             C = solve_wahba(body, ref)
-            res = np.linalg.norm(np.cross(body, ref @ C.T), axis=1)
+            res = _cross_norm(body, ref @ C.T)
             if res.max() > star_tol:
                 continue                                            # a reflection, or noise
             pat_ids = db.ids[db.quads[cand[ci]][perm]]

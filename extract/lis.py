@@ -143,6 +143,26 @@ def dither_if_quantised(image: np.ndarray) -> np.ndarray:
     return img if img.dtype == np.uint16 else img.astype(np.float32)
 
 
+def _dithered_if_quantised(image: np.ndarray) -> tuple[np.ndarray, tuple[float, float]]:
+    """:func:`dither_if_quantised` and the result's untiled background (level, sigma) DN.
+
+    The same test without its own medians: the background's robust sigma of an integer
+    frame is 0 exactly when the MAD of its 8x subsample is (the sigma is the rms of the
+    residuals within 4 MAD + 1 level of the median: with a MAD of 0, only those equal to
+    it), so the background is measured first and again only on a dithered frame.
+    """
+    from .fullframe import _background
+
+    img = image if image.dtype == np.uint16 else np.asarray(image, np.float32)
+    img = np.ascontiguousarray(img)
+    _, sigma, level = _background(img, 0)
+    if sigma <= 1e-3 and img.size:          # _background's floor: a MAD of 0
+        img = dither_if_quantised(image)
+        if img is not image:
+            _, sigma, level = _background(np.ascontiguousarray(img), 0)
+    return img, (level, sigma)
+
+
 def _rolling_shutter(ident, det, sig, cov, along, sensor: Sensor, sf: StreakField,
                      db: PatternDatabase, catalog_u):
     """The final attitude fit with each star moved to the centre row's instant.
@@ -212,8 +232,8 @@ def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
     t0 = time.perf_counter()
     if db is None:
         db = pattern_database(sensor_fov_deg(sensor))
-    image = dither_if_quantised(np.asarray(image))
-    blobs, _, _ = find_blobs(image)
+    image, bg = _dithered_if_quantised(np.asarray(image))
+    blobs, _, _ = find_blobs(image, background=bg)
     sf = estimate_streak_field(image, sensor, exposure_s, blobs=blobs)
     blur = sf.boresight_px
     if sf.n_used == 0 and len(blobs):

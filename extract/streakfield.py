@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numba import njit
 
 from ..sim.camera import project, unproject
 from ..sim.psf import trail_density
@@ -105,7 +106,8 @@ class StreakField:
 
 
 def find_blobs(image: np.ndarray, *, k_mask: float = 2.5, k_peak: float = 8.0,
-               min_area_px: int = 3, max_blobs: int = 400) -> tuple[Blobs, float, float]:
+               min_area_px: int = 3, max_blobs: int = 400,
+               background: tuple[float, float] | None = None) -> tuple[Blobs, float, float]:
     """The bright blobs of a frame and its background level and noise (DN).
 
     Parameters
@@ -117,10 +119,16 @@ def find_blobs(image: np.ndarray, *, k_mask: float = 2.5, k_peak: float = 8.0,
         Smallest component (binned px of the mask).
     max_blobs : int
         The brightest (by flux) kept.
+    background : (level, sigma), optional
+        The frame's untiled background (:func:`extract.fullframe._background` with no
+        tiles), if already measured.
     """
     img = np.asarray(image)
     f = np.ascontiguousarray(img, dtype=np.uint16 if img.dtype == np.uint16 else np.float32)
-    _, sigma, level = _background(f, 0)
+    if background is None:
+        _, sigma, level = _background(f, 0)
+    else:
+        level, sigma = background
     # on the 2 x 2-binned frame (its mean): a quarter of the pixels to label and sum;
     # the binned pixel's own 1/12 px^2 adds to both axes' variance alike, so the length
     # sqrt(12 (lambda_1 - lambda_2)) is unbiased by it
@@ -143,8 +151,7 @@ def find_blobs(image: np.ndarray, *, k_mask: float = 2.5, k_peak: float = 8.0,
     li = lab[yy, xx]
     area = np.bincount(li, minlength=n)
     w = np.clip(g[yy, xx].astype(np.float64), 0.0, None)
-    peak = np.zeros(n)
-    np.maximum.at(peak, li, sm[yy, xx])
+    peak = _label_max(li, sm[yy, xx].astype(np.float64), n)
     S = np.bincount(li, w, n)
     ok = (area >= min_area_px) & (peak > k_peak * s_sm) & (S > 0)
     ok[0] = False
@@ -172,6 +179,16 @@ def find_blobs(image: np.ndarray, *, k_mask: float = 2.5, k_peak: float = 8.0,
     length = np.sqrt(np.clip(12.0 * (l1 - l2), 0.0, None))
     return Blobs(x=mx, y=my, flux=4.0 * s, peak_snr=peak[idx] / s_sm, axis=axis, length_px=length,
                  var_minor=l2, area=area[idx].astype(np.int64)), level, sigma
+
+
+@njit(cache=True)
+def _label_max(labels, values, n):
+    """max(0, values of each label) (n,): ``np.maximum.at`` on zeros, compiled."""
+    out = np.zeros(n)
+    for i in range(labels.shape[0]):
+        if values[i] > out[labels[i]]:
+            out[labels[i]] = values[i]
+    return out
 
 
 def streak_jacobian(sensor: Sensor, x, y, exposure_s: float) -> np.ndarray:
@@ -204,43 +221,15 @@ def _fit(J: np.ndarray, m: np.ndarray, wt: np.ndarray, w0: np.ndarray, outlier_p
          iters: int = 6) -> tuple[np.ndarray, np.ndarray, float]:
     """IRLS of m_i = +-J_i omega from ``w0``; returns omega, kept mask, weighted cost.
 
-    Each step solves the weighted normal equations (3 x 3) of the kept blobs."""
-    w = w0.copy()
-    keep = np.ones(len(m), bool)
-    JtJ = np.einsum("n,nki,nkj->nij", wt, J, J)       # each blob's J^T W J (n, 3, 3)
-    Jt = J.transpose(0, 2, 1) * wt[:, None, None]      # its J^T W (n, 3, 2)
-    for _ in range(iters):
-        pred = J @ w
-        sgn = np.where(np.sum(pred * m, axis=1) >= 0, 1.0, -1.0)
-        y = m * sgn[:, None]
-        r = np.linalg.norm(y - pred, axis=1)
-        rk = r[keep]
-        scale = max(1.0, 2.5 * _median(rk)) if len(rk) else 1.0
-        keep = r <= max(outlier_px, scale)
-        if keep.sum() < 3:
-            keep = np.ones(len(m), bool)
-        F = JtJ[keep].sum(axis=0)
-        g = np.einsum("nij,nj->i", Jt[keep], y[keep])
-        try:
-            w_new = np.linalg.solve(F, g)
-        except np.linalg.LinAlgError:
-            w_new, *_ = np.linalg.lstsq(F, g, rcond=None)
-        done = float(np.max(np.abs(w_new - w))) < 1e-7
-        w = w_new
-        if done:
-            break
-    pred = J @ w
-    r = np.minimum(np.linalg.norm(m - pred, axis=1), np.linalg.norm(m + pred, axis=1))
-    cost = float(np.sum(wt * np.minimum(r, outlier_px) ** 2) / np.sum(wt))
-    return w, keep, cost
+    Each step solves the weighted normal equations (3 x 3) of the kept blobs (compiled:
+    :func:`extract._fit_kernels.streak_irls`)."""
+    from ._fit_kernels import streak_irls
 
-
-def _median(v: np.ndarray) -> float:
-    """np.median of a 1-D array, without its overhead on a few dozen values."""
-    n = len(v)
-    h = n // 2
-    p = np.partition(v, (h - 1, h) if n % 2 == 0 else h)
-    return float(p[h]) if n % 2 else 0.5 * float(p[h - 1] + p[h])
+    w, keep, cost = streak_irls(np.ascontiguousarray(J, dtype=float),
+                                np.ascontiguousarray(m, dtype=float),
+                                np.ascontiguousarray(wt, dtype=float),
+                                np.asarray(w0, dtype=float), float(outlier_px), iters)
+    return w, keep, float(cost)
 
 
 def estimate_streak_field(image: np.ndarray, sensor: Sensor, exposure_s: float, *,

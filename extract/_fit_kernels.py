@@ -1,0 +1,211 @@
+"""Compiled (numba) kernels of the small fits of lost in space.
+
+* :func:`gauss_newton_attitude`: the Gauss-Newton steps of
+  :func:`extract.identify.weighted_attitude` on the pixel residuals, with the
+  along/across rescaling of streak centroids and the 4-sigma outlier cut;
+* :func:`streak_irls`: the IRLS of the streak field
+  (:func:`extract.streakfield.estimate_streak_field`).
+
+Each was a few dozen numpy calls on arrays of a few dozen stars per step, where
+the calls' overhead, not the arithmetic, was the cost.  The arithmetic is the
+same; sums run in star order, so the last bits can differ from numpy's pairwise
+sums (~1e-16 relative).  Compiled with ``cache=True``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ..sim.camera import pixel
+
+__all__ = ["gauss_newton_attitude", "streak_irls"]
+
+
+@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _rotate_by(d0, d1, d2, C):
+    """exp([-d]x) C: the rotation by the vector -d (rad) applied after C (Rodrigues)."""
+    th = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    out = np.empty((3, 3))
+    if th == 0.0:
+        out[:] = C
+        return out
+    k0, k1, k2 = -d0 / th, -d1 / th, -d2 / th
+    s, c = math.sin(th), math.cos(th)
+    t = 1.0 - c
+    R = np.empty((3, 3))
+    R[0, 0] = c + t * k0 * k0
+    R[0, 1] = t * k0 * k1 - s * k2
+    R[0, 2] = t * k0 * k2 + s * k1
+    R[1, 0] = t * k1 * k0 + s * k2
+    R[1, 1] = c + t * k1 * k1
+    R[1, 2] = t * k1 * k2 - s * k0
+    R[2, 0] = t * k2 * k0 - s * k1
+    R[2, 1] = t * k2 * k1 + s * k0
+    R[2, 2] = c + t * k2 * k2
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = R[i, 0] * C[0, j] + R[i, 1] * C[1, j] + R[i, 2] * C[2, j]
+    return out
+
+
+@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _residuals(ref, C, xy, cam, r):
+    """r[i] = xy[i] - pixel(C ref[i])."""
+    for i in range(ref.shape[0]):
+        u0, u1, u2 = ref[i, 0], ref[i, 1], ref[i, 2]
+        sx = C[0, 0] * u0 + C[0, 1] * u1 + C[0, 2] * u2
+        sy = C[1, 0] * u0 + C[1, 1] * u1 + C[1, 2] * u2
+        sz = C[2, 0] * u0 + C[2, 1] * u1 + C[2, 2] * u2
+        px, py = pixel(sx, sy, sz, cam)
+        r[i, 0] = xy[i, 0] - px
+        r[i, 1] = xy[i, 1] - py
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def gauss_newton_attitude(ref, C0, xy, R0, J, along, cam, iters):
+    """Gauss-Newton steps of the attitude on pixel residuals weighted by their covariances.
+
+    Parameters
+    ----------
+    ref : (n, 3) catalog unit vectors;  C0 : (3, 3) the starting attitude
+    xy : (n, 2) measured pixels;  R0 : (n, 2, 2) their covariances (px^2)
+    J : (n, 2, 3) px per rad of rotation at the measured pixels
+    along : (n, 2) the streaks' unit directions, or (0, 2): no rescaling
+    cam : :func:`sim.camera.camera_constants`
+    iters : the steps
+
+    Each step solves F d = g with F = sum J^T R^-1 J and g = sum J^T R^-1 r (r the
+    residuals, the stars not in use weighing nothing) and turns C by -d.  With
+    ``along`` and n >= 6, from the second step on, the covariances are rescaled along
+    and across the streaks by the residuals' own reduced chi^2 (each when above 1), and
+    after the second step the stars more than 4 sigma off are left out (unless fewer
+    than max(6, n // 2) would remain).  Returns the attitude, the covariances in use
+    (n, 2, 2) and the mask of the stars in use.
+    """
+    n = ref.shape[0]
+    C = C0.copy()
+    R = R0.copy()
+    use = np.ones(n, np.bool_)
+    r = np.empty((n, 2))
+    rescale = along.shape[0] == n and n >= 6
+    for it in range(iters):
+        _residuals(ref, C, xy, cam, r)
+        F = np.zeros((3, 3))
+        g = np.zeros(3)
+        for i in range(n):
+            if not use[i]:
+                continue
+            a, b, c, d = R[i, 0, 0], R[i, 0, 1], R[i, 1, 0], R[i, 1, 1]
+            det = a * d - b * c
+            i00, i01, i10, i11 = d / det, -b / det, -c / det, a / det
+            for k in range(3):
+                jr0 = J[i, 0, k] * i00 + J[i, 1, k] * i10
+                jr1 = J[i, 0, k] * i01 + J[i, 1, k] * i11
+                g[k] += jr0 * r[i, 0] + jr1 * r[i, 1]
+                for j in range(3):
+                    F[k, j] += jr0 * J[i, 0, j] + jr1 * J[i, 1, j]
+        dv = np.linalg.solve(F, g)
+        C = _rotate_by(dv[0], dv[1], dv[2], C)
+        if rescale and it >= 1:
+            _residuals(ref, C, xy, cam, r)
+            ra = np.empty(n)
+            rc = np.empty(n)
+            va = np.empty(n)
+            vc = np.empty(n)
+            sa = 0.0
+            sc = 0.0
+            m = 0
+            for i in range(n):
+                u0, u1 = along[i, 0], along[i, 1]
+                v0, v1 = -u1, u0
+                ra[i] = r[i, 0] * u0 + r[i, 1] * u1
+                rc[i] = r[i, 0] * v0 + r[i, 1] * v1
+                va[i] = (u0 * (R0[i, 0, 0] * u0 + R0[i, 0, 1] * u1)
+                         + u1 * (R0[i, 1, 0] * u0 + R0[i, 1, 1] * u1))
+                vc[i] = (v0 * (R0[i, 0, 0] * v0 + R0[i, 0, 1] * v1)
+                         + v1 * (R0[i, 1, 0] * v0 + R0[i, 1, 1] * v1))
+                if use[i]:
+                    sa += ra[i] * ra[i] / va[i]
+                    sc += rc[i] * rc[i] / vc[i]
+                    m += 1
+            kk = max(1.5, m - 1.5)
+            ka = max(1.0, sa / kk)
+            kc = max(1.0, sc / kk)
+            for i in range(n):
+                u0, u1 = along[i, 0], along[i, 1]
+                v0, v1 = -u1, u0
+                ea, ec = (ka - 1.0) * va[i], (kc - 1.0) * vc[i]
+                R[i, 0, 0] = R0[i, 0, 0] + ea * u0 * u0 + ec * v0 * v0
+                R[i, 0, 1] = R0[i, 0, 1] + ea * u0 * u1 + ec * v0 * v1
+                R[i, 1, 0] = R0[i, 1, 0] + ea * u1 * u0 + ec * v1 * v0
+                R[i, 1, 1] = R0[i, 1, 1] + ea * u1 * u1 + ec * v1 * v1
+            if it == 1:
+                kept = 0
+                for i in range(n):
+                    use[i] = ra[i] * ra[i] / (ka * va[i]) + rc[i] * rc[i] / (kc * vc[i]) <= 16.0
+                    kept += use[i]
+                if kept < max(6, n // 2):
+                    use[:] = True
+    return C, R, use
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def streak_irls(J, m, wt, w0, outlier_px, iters):
+    """IRLS of m_i = +-J_i omega from ``w0`` (see :func:`extract.streakfield._fit`).
+
+    Each step: the sign of each blob from the prediction, its residual, the kept blobs
+    (residual <= max(outlier_px, 2.5 median of the kept ones' residuals, 1 px); all if
+    fewer than 3), the weighted normal equations of the kept ones solved; it stops when
+    omega moves by < 1e-7.  Returns omega, the kept mask and the weighted cost
+    sum wt min(r, outlier_px)^2 / sum wt (r the residual of the better sign).
+    """
+    n = m.shape[0]
+    w = w0.copy()
+    keep = np.ones(n, np.bool_)
+    r = np.empty(n)
+    y = np.empty((n, 2))
+    for _ in range(iters):
+        for i in range(n):
+            p0 = J[i, 0, 0] * w[0] + J[i, 0, 1] * w[1] + J[i, 0, 2] * w[2]
+            p1 = J[i, 1, 0] * w[0] + J[i, 1, 1] * w[1] + J[i, 1, 2] * w[2]
+            sg = 1.0 if p0 * m[i, 0] + p1 * m[i, 1] >= 0 else -1.0
+            y[i, 0], y[i, 1] = m[i, 0] * sg, m[i, 1] * sg
+            r[i] = math.hypot(y[i, 0] - p0, y[i, 1] - p1)
+        rk = r[keep]
+        scale = max(1.0, 2.5 * np.median(rk)) if rk.shape[0] else 1.0
+        lim = max(outlier_px, scale)
+        kept = 0
+        for i in range(n):
+            keep[i] = r[i] <= lim
+            kept += keep[i]
+        if kept < 3:
+            keep[:] = True
+        F = np.zeros((3, 3))
+        g = np.zeros(3)
+        for i in range(n):
+            if not keep[i]:
+                continue
+            for a in range(3):
+                ja0, ja1 = wt[i] * J[i, 0, a], wt[i] * J[i, 1, a]
+                g[a] += ja0 * y[i, 0] + ja1 * y[i, 1]
+                for b in range(3):
+                    F[a, b] += ja0 * J[i, 0, b] + ja1 * J[i, 1, b]
+        w_new = np.linalg.lstsq(F, g)[0] if abs(np.linalg.det(F)) == 0.0 \
+            else np.linalg.solve(F, g)
+        done = np.max(np.abs(w_new - w)) < 1e-7
+        w = w_new
+        if done:
+            break
+    cost = 0.0
+    sw = 0.0
+    for i in range(n):
+        p0 = J[i, 0, 0] * w[0] + J[i, 0, 1] * w[1] + J[i, 0, 2] * w[2]
+        p1 = J[i, 1, 0] * w[0] + J[i, 1, 1] * w[1] + J[i, 1, 2] * w[2]
+        e = min(math.hypot(m[i, 0] - p0, m[i, 1] - p1), math.hypot(m[i, 0] + p0, m[i, 1] + p1))
+        e = min(e, outlier_px)
+        cost += wt[i] * e * e
+        sw += wt[i]
+    return w, keep, cost / sw
