@@ -13,9 +13,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from starsmear.extract._fit_kernels import gauss_newton_attitude, streak_irls
+from starsmear.extract.fullframe import _background
 from starsmear.extract.lis import _dithered_if_quantised, dither_if_quantised
 from starsmear.extract.streakfield import _label_max, streak_jacobian
-from starsmear.extract.fullframe import _background
 from starsmear.sim.camera import camera_constants, project, unproject
 from starsmear.sim.sensor import Sensor
 
