@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 from ..catalog.hipparcos import cache_dir
@@ -161,6 +162,7 @@ class PatternDatabase:
         order = np.argsort(cell)
         starts = np.searchsorted(cell[order], np.arange(nb * nb + 1))
         for name, val in (("_nb", nb), ("_cell", cw), ("_order", order), ("_starts", starts),
+                          ("_seps_by_cell", np.ascontiguousarray(self.seps[order])),
                           ("_vtree", cKDTree(self.verify_u)),
                           ("_vsort", np.argsort(self.verify_ids, kind="stable")),
                           ("_psort", np.argsort(self.ids, kind="stable"))):
@@ -174,23 +176,9 @@ class PatternDatabase:
         ``seps`` (6,) (rad, ascending), each."""
         if tol_rad > self._cell:
             raise StarsmearError(f"pattern tolerance {tol_rad:g} rad exceeds the grid cell")
-        nb = self._nb
-        i6 = int(seps[5] / self._cell)
-        i5 = int(seps[4] / self._cell)
-        idx = []
-        for a in (i6 - 1, i6, i6 + 1):
-            if not 0 <= a < nb:
-                continue
-            lo = max(0, i5 - 1)
-            hi = min(nb - 1, i5 + 1)
-            s, e = self._starts[a * nb + lo], self._starts[a * nb + hi + 1]
-            if e > s:
-                idx.append(self._order[s:e])
-        if not idx:
-            return np.zeros(0, np.int64)
-        c = np.concatenate(idx)
-        ok = np.all(np.abs(self.seps[c] - seps) <= tol_rad, axis=1)
-        return c[ok]
+        return _cell_candidates(self._seps_by_cell, self._order, self._starts, self._nb,
+                                int(seps[5] / self._cell), int(seps[4] / self._cell),
+                                np.asarray(seps, dtype=float), float(tol_rad))
 
     def unit_vectors(self, ids) -> np.ndarray:
         """ICRS unit vectors (k, 3) of catalog ``ids``: the verification stars', else the
@@ -215,6 +203,34 @@ class PatternDatabase:
         """Indices of the verification stars within ``radius_rad`` of ``boresight`` (ICRS)."""
         return np.asarray(self._vtree.query_ball_point(boresight, _chord(radius_rad)),
                           dtype=np.int64)
+
+
+@njit(cache=True)
+def _cell_candidates(seps, order, starts, nb, i6, i5, q, tol):
+    """Compiled, for :meth:`PatternDatabase.candidates`: the patterns of the 3 x 3 cells
+    about (i6, i5) of the (largest, second largest separation) grid, in cell order, whose
+    six separations are each within ``tol`` of ``q``; ``seps`` in cell order (``order``),
+    so that the scan reads memory in order."""
+    out = np.empty(64, np.int64)
+    n = 0
+    lo, hi = max(0, i5 - 1), min(nb - 1, i5 + 1)
+    for a in range(i6 - 1, i6 + 2):
+        if a < 0 or a >= nb or hi < lo:
+            continue
+        for t in range(starts[a * nb + lo], starts[a * nb + hi + 1]):
+            ok = True
+            for k in range(6):
+                if not abs(seps[t, 5 - k] - q[5 - k]) <= tol:
+                    ok = False
+                    break
+            if ok:
+                if n == out.shape[0]:
+                    grown = np.empty(2 * n, np.int64)
+                    grown[:n] = out
+                    out = grown
+                out[n] = order[t]
+                n += 1
+    return out[:n].copy()
 
 
 def build_pattern_database(catalog: StarTable, fov_deg: float, *, pattern_stars: int = 10,
