@@ -169,3 +169,16 @@ def test_false_sources_and_pipeline_stages(hipparcos, db):
     assert out.solution.field.n_used >= 10
     # more detections than stars: the false sources were there
     assert s.stars_detected > s.stars_matched
+
+
+def test_pattern_candidates_are_every_pattern_within_tolerance(db):
+    """The grid's candidates against a brute-force scan of all the database's patterns:
+    the same set (the grid only narrows the search; tolerances up to its cell)."""
+    rng = np.random.default_rng(11)
+    for tol in (db._cell * 0.25, db._cell):
+        for i in rng.integers(0, len(db), 40):
+            q = np.sort(db.seps[i] + rng.uniform(-tol, tol, 6) * 0.9)
+            brute = np.flatnonzero(np.all(np.abs(db.seps - q) <= tol, axis=1))
+            got = db.candidates(q, tol)
+            np.testing.assert_array_equal(np.sort(got), brute)
+            assert len(np.unique(got)) == len(got)
