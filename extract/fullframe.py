@@ -338,8 +338,13 @@ def _filters(bx: float, by: float, sigma_px: float, half_px: int):
          / gnorm).astype(np.float32)
     resp = np.zeros((_PHASES, _PHASES, 2 * E + 1, 2 * E + 1), np.float32)
     inner = resp[:, :, E - K + 1:E + K, E - K + 1:E + K]
+    # the phases' grids side by side, correlated in one call (OpenCV's DFT then serves
+    # them all: 1.5-2.4x faster than one call each; the same to float32 rounding)
+    G = g.shape[1]
+    mt = cv2.matchTemplate(np.ascontiguousarray(g.transpose(1, 0, 2).reshape(G, -1)), k,
+                           cv2.TM_CCORR)
     for n, (j, i) in enumerate(zip(jj, ii)):
-        inner[j, i] = cv2.matchTemplate(g[n], k, cv2.TM_CCORR)
+        inner[j, i] = mt[:, n * G:n * G + 2 * K - 1]
         inner[_PHASES - 1 - j, _PHASES - 1 - i] = inner[j, i, ::-1, ::-1]
     for a in (k, resp):
         a.setflags(write=False)

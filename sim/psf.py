@@ -227,8 +227,8 @@ def _trail_density_one(dx, dy, bx: float, by: float, s: float) -> np.ndarray:
 
 
 #: offsets (in sigmas, across the streak or beyond its ends) past which
-#: :func:`trail_density_grid` writes 0: the density there is below exp(-50) of its peak
-TRAIL_CUTOFF_SIGMA = 10.0
+#: :func:`trail_density_grid` writes 0: the density there is below exp(-32) = 1.3e-14 of its peak
+TRAIL_CUTOFF_SIGMA = 8.0
 
 
 def trail_density_grid(grid_px: np.ndarray, shifts_px: np.ndarray, blur_px, sigma_px: float
