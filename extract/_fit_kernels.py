@@ -4,7 +4,10 @@
   :func:`extract.identify.weighted_attitude` on the pixel residuals, with the
   along/across rescaling of streak centroids and the 4-sigma outlier cut;
 * :func:`streak_irls`: the IRLS of the streak field
-  (:func:`extract.streakfield.estimate_streak_field`).
+  (:func:`extract.streakfield.estimate_streak_field`);
+* :func:`along_correlation`: the stars' profiles along their own streaks and their
+  correlation with the streak's along-track factor
+  (:func:`extract.streakfield.refine_along`).
 
 Each was a few dozen numpy calls on arrays of a few dozen stars per step, where
 the calls' overhead, not the arithmetic, was the cost.  The arithmetic is the
@@ -21,7 +24,7 @@ from numba import njit
 
 from ..sim.camera import pixel
 
-__all__ = ["gauss_newton_attitude", "streak_irls"]
+__all__ = ["gauss_newton_attitude", "streak_irls", "along_correlation"]
 
 
 @njit(cache=True, fastmath=False, error_model="numpy", inline="always")
@@ -209,3 +212,57 @@ def streak_irls(J, m, wt, w0, outlier_px, iters):
         cost += wt[i] * e * e
         sw += wt[i]
     return w, keep, cost / sw
+
+
+@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _bilinear_replicate(img, X, Y):
+    """The image at (X, Y) (px, pixel centres at integers), bilinear, edges replicated."""
+    H, W = img.shape
+    X = min(max(X, 0.0), W - 1.0)
+    Y = min(max(Y, 0.0), H - 1.0)
+    x0 = min(int(X), W - 2) if W > 1 else 0
+    y0 = min(int(Y), H - 2) if H > 1 else 0
+    a, b = X - x0, Y - y0
+    x1, y1 = min(x0 + 1, W - 1), min(y0 + 1, H - 1)
+    return ((1.0 - b) * ((1.0 - a) * np.float64(img[y0, x0]) + a * np.float64(img[y0, x1]))
+            + b * ((1.0 - a) * np.float64(img[y1, x0]) + a * np.float64(img[y1, x1])))
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def along_correlation(img, x, y, u, bkg, half_len, s, t, c, wc, taus):
+    """For :func:`extract.streakfield.refine_along`: each star's profile along its streak
+    correlated with the streak's along-track factor, at shifts ``taus``.
+
+    Star i's profile at t_j (px along its unit direction u_i from (x_i, y_i)) is the sum
+    over the across offsets c_q of wc_q (image - bkg_i) (bilinear samples, edges
+    replicated); the template at offset d is erf((d + L/2) / (sqrt2 s)) - erf((d - L/2) /
+    (sqrt2 s)) (eq 4 on the line, up to a positive factor of the star: L = 2 ``half_len``
+    its streak's length).  ``t`` and ``taus`` are evenly spaced with the same step, so
+    t_j - tau_k lies on one lattice: the template is evaluated once per lattice offset.
+    Returns (n, len(taus)): sum_j template(t_j - tau_k) profile_j.
+    """
+    n, nt, nc, nk = x.shape[0], t.shape[0], c.shape[0], taus.shape[0]
+    step = t[1] - t[0] if nt > 1 else 1.0
+    out = np.zeros((n, nk))
+    P = np.empty(nt)
+    A = np.empty(nt + nk - 1)
+    k = math.sqrt(2.0) * s
+    for i in range(n):
+        ux, uy = u[i, 0], u[i, 1]
+        for j in range(nt):
+            acc = 0.0
+            for q in range(nc):
+                X = x[i] + t[j] * ux - c[q] * uy
+                Y = y[i] + t[j] * uy + c[q] * ux
+                acc += (_bilinear_replicate(img, X, Y) - bkg[i]) * wc[q]
+            P[j] = acc
+        h = half_len[i]
+        for q in range(nt + nk - 1):          # d = t_j - tau_k with q = j + nk - 1 - k
+            d = t[0] - taus[nk - 1] + q * step
+            A[q] = math.erf((d + h) / k) - math.erf((d - h) / k)
+        for m in range(nk):
+            acc = 0.0
+            for j in range(nt):
+                acc += A[j + nk - 1 - m] * P[j]
+            out[i, m] = acc
+    return out

@@ -42,7 +42,6 @@ import numpy as np
 from numba import njit
 
 from ..sim.camera import project, unproject
-from ..sim.psf import trail_density
 from ..sim.sensor import Sensor
 from .fullframe import _background
 from .tracking import streak_vectors_px
@@ -346,28 +345,23 @@ def refine_along(image: np.ndarray, x: np.ndarray, y: np.ndarray, bkg: np.ndarra
         return x.copy(), y.copy(), moved
     b, L = b[use], L[use]
     u = b / L[:, None]
-    v = np.stack([-u[:, 1], u[:, 0]], axis=1)
     s = math.sqrt(sensor.psf_sigma_px ** 2 + 1.0 / 12.0)
     half = float(L.max()) / 2 + 3 * s + search_px
     t = np.arange(-half, half + 1e-9, step_px)
     c = np.arange(-2.0, 2.5, 1.0)
     wc = np.exp(-c * c / (2 * s * s))
-    X = x[use, None, None] + t[None, :, None] * u[:, None, None, 0] + c[None, None, :] * v[:, None, None, 0]
-    Y = y[use, None, None] + t[None, :, None] * u[:, None, None, 1] + c[None, None, :] * v[:, None, None, 1]
-    img = np.asarray(image, np.float32)
-    m = len(use)
-    S = cv2.remap(img, X.reshape(m * len(t), len(c)).astype(np.float32),
-                  Y.reshape(m * len(t), len(c)).astype(np.float32), cv2.INTER_LINEAR,
-                  borderMode=cv2.BORDER_REPLICATE).reshape(m, len(t), len(c))
-    P = (S - np.asarray(bkg, np.float32)[use, None, None]) @ wc             # (m, nt)
     taus = np.arange(-search_px, search_px + 1e-9, step_px)
-    nt, ntau = len(t), len(taus)
-    # t_j - tau_k lies on one lattice (both step_px apart): the template once per offset
-    q = np.arange(-(ntau - 1), nt)
-    dq = t[0] - taus[-1] + (q + ntau - 1) * step_px
-    A = trail_density(dq[None, :] * u[:, None, 0], dq[None, :] * u[:, None, 1], b[:, None, :], s)
-    K = A[:, np.arange(nt)[None, :] + (ntau - 1) - np.arange(ntau)[:, None]]   # (m, ntau, nt)
-    Cr = np.einsum("mkt,mt->mk", K, P)
+    img = np.asarray(image)
+    if img.dtype != np.uint16:
+        img = np.asarray(img, np.float32)
+    # compiled: bilinear samples every step_px along the streak (5 across, Gaussian
+    # weights), less the background, correlated with the along-track factor of eq (4)
+    from ._fit_kernels import along_correlation
+
+    Cr = along_correlation(np.ascontiguousarray(img), x[use], y[use],
+                           np.ascontiguousarray(u), np.asarray(bkg, float)[use], L / 2.0, s, t,
+                           c, wc, taus)
+    m = len(use)
     k = np.argmax(Cr, axis=1)
     inner = (k > 0) & (k < len(taus) - 1)
     r = np.arange(m)

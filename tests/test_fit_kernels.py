@@ -179,3 +179,42 @@ def test_background_first_dither_is_dither_if_quantised():
     fl = rng.normal(100.0, 2.0, (64, 64))
     img, _ = _dithered_if_quantised(fl)
     np.testing.assert_array_equal(img, dither_if_quantised(fl))
+
+
+@pytest.mark.parametrize("dtype", [np.uint16, np.float32])
+def test_along_correlation_against_scipy_and_trail_density(dtype):
+    """Profiles sampled with scipy.ndimage.map_coordinates (bilinear, edges nearest) and
+    correlated with sim.psf.trail_density on the line: the same up to the template's
+    positive factor per star (the kernel leaves out the across Gaussian and 1 / 2L)."""
+    from scipy.ndimage import map_coordinates
+
+    from starsmear.extract._fit_kernels import along_correlation
+    from starsmear.sim.psf import trail_density
+
+    rng = np.random.default_rng(4)
+    img = rng.uniform(100, 4000, (64, 80)).astype(dtype)
+    n = 6
+    x, y = rng.uniform(-3, 83, n), rng.uniform(-3, 67, n)       # some near or off the edge
+    ang = rng.uniform(0, np.pi, n)
+    u = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    Ls = rng.uniform(4, 20, n)
+    bkg = rng.uniform(90, 110, n)
+    s, step = 1.02, 0.5
+    t = np.arange(-14.0, 14.0 + 1e-9, step)
+    taus = np.arange(-3.0, 3.0 + 1e-9, step)
+    c = np.arange(-2.0, 2.5, 1.0)
+    wc = np.exp(-c * c / (2 * s * s))
+    got = along_correlation(img, x, y, u, bkg, Ls / 2, s, t, c, wc, taus)
+    for i in range(n):
+        X = x[i] + t[:, None] * u[i, 0] - c[None] * u[i, 1]
+        Y = y[i] + t[:, None] * u[i, 1] + c[None] * u[i, 0]
+        S = map_coordinates(img.astype(float), [Y.ravel(), X.ravel()], order=1,
+                            mode="nearest").reshape(X.shape)
+        P = (S - bkg[i]) @ wc
+        b = Ls[i] * u[i]
+        d = t[None, :] - taus[:, None]
+        K = trail_density(d * u[i, 0], d * u[i, 1], b, s)
+        ref = K @ P
+        factor = 2 * Ls[i] * np.sqrt(2 * np.pi) * s          # the left-out positive factor
+        np.testing.assert_allclose(got[i], ref * factor, rtol=1e-9,
+                                   atol=1e-9 * np.abs(ref * factor).max())
