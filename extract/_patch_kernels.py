@@ -326,9 +326,13 @@ def _star(resp, E, ym, xm, val, sy, sx, R):
     fx = min(max(int((px - qx + 0.5) * PH), 0), PH - 1)
     fy = min(max(int((py - qy + 0.5) * PH), 0), PH - 1)
     amp = np.float32(val / resp[fy, fx, E + ym - qy, E + xm - qx])
+    # resp holds offsets up to E = K - 1 from the star (the response's support); 0 beyond
     for y in range(S):
+        v = E - qy + y
         for x in range(S):
-            R[y, x] = amp * resp[fy, fx, E - qy + y, E - qx + x]
+            u = E - qx + x
+            inside = v >= 0 and v <= 2 * E and u >= 0 and u <= 2 * E
+            R[y, x] = amp * resp[fy, fx, v, u] if inside else np.float32(0.0)
     return px, py, amp
 
 

@@ -303,17 +303,16 @@ def line_filter_tables(blur_px: np.ndarray, sigma_px: float) -> LineFilter:
 
 
 @functools.lru_cache(maxsize=8)
-def _filters(bx: float, by: float, sigma_px: float, half_px: int):
+def _filters(bx: float, by: float, sigma_px: float):
     """Everything of the matched filter that depends on the streak only (cached per frame rate).
 
     Returns the full-resolution kernel ``k`` (K, K) (:func:`streak_kernel`
     less its taps far from the streak), the coarse line filter
-    (:func:`line_filter_tables`), ``resp`` (PH, PH, 2E + 1, 2E + 1),
-    E = max(K - 1, half_px) (the largest search grid, so a star anywhere on
-    it has its response there): the matched-filter response to a
-    unit-amplitude star at sub-pixel phase (phy, phx) (offsets
-    (i - PH/2 + 1/2) / PH px), ``resp[..., E + v, E + u]`` at integer offset
-    (u, v) from it, and the L2 norm of the unit-flux streak.
+    (:func:`line_filter_tables`), ``resp`` (PH, PH, 2K - 1, 2K - 1): the
+    matched-filter response to a unit-amplitude star at sub-pixel phase (phy, phx)
+    (offsets (i - PH/2 + 1/2) / PH px), ``resp[..., K - 1 + v, K - 1 + u]`` at integer
+    offset (u, v) from it (0 beyond: the kernels read it so,
+    :func:`extract._patch_kernels._star`), and the L2 norm of the unit-flux streak.
     """
     blur = np.array([bx, by])
     k = streak_kernel(blur, sigma_px)
@@ -329,23 +328,21 @@ def _filters(bx: float, by: float, sigma_px: float, half_px: int):
     gnorm = math.sqrt(float(np.sum(trail_density(dx0, dy0, blur, sigma_px) ** 2)))
     cg = np.arange(3 * K - 2, dtype=float) - (3 * K - 2) // 2
     ph = (np.arange(_PHASES) + 0.5) / _PHASES - 0.5
-    E = max(K - 1, half_px)
     # the phases are symmetric (ph[P - 1 - i] = -ph[i]) and so are the streak and the
     # kernel about their middles: the response at phase -ph is that at +ph turned by
     # 180 degrees, so half the table (j P + i < P^2 / 2) is correlated, the rest mirrored
     jj, ii = np.divmod(np.arange(_PHASES * _PHASES // 2), _PHASES)
     g = (trail_density_grid(cg, np.stack([ph[ii], ph[jj]], axis=1), blur, sigma_px)
          / gnorm).astype(np.float32)
-    resp = np.zeros((_PHASES, _PHASES, 2 * E + 1, 2 * E + 1), np.float32)
-    inner = resp[:, :, E - K + 1:E + K, E - K + 1:E + K]
+    resp = np.empty((_PHASES, _PHASES, 2 * K - 1, 2 * K - 1), np.float32)  # all written below
     # the phases' grids side by side, correlated in one call (OpenCV's DFT then serves
     # them all: 1.5-2.4x faster than one call each; the same to float32 rounding)
     G = g.shape[1]
     mt = cv2.matchTemplate(np.ascontiguousarray(g.transpose(1, 0, 2).reshape(G, -1)), k,
                            cv2.TM_CCORR)
     for n, (j, i) in enumerate(zip(jj, ii)):
-        inner[j, i] = mt[:, n * G:n * G + 2 * K - 1]
-        inner[_PHASES - 1 - j, _PHASES - 1 - i] = inner[j, i, ::-1, ::-1]
+        resp[j, i] = mt[:, n * G:n * G + 2 * K - 1]
+        resp[_PHASES - 1 - j, _PHASES - 1 - i] = resp[j, i, ::-1, ::-1]
     for a in (k, resp):
         a.setflags(write=False)
     return k, line_filter_tables(blur, sigma_px), resp, gnorm
@@ -520,7 +517,7 @@ def detect_streaks(image: np.ndarray, ctx: FrameContext, *,
     # the tables are cached per streak, quantised to 1/32 px (a negligible
     # mismatch), so a slowly changing rate reuses them
     bq = np.round(blur * 32.0) / 32.0
-    k, lf, resp, gnorm = _filters(float(bq[0]), float(bq[1]), round(s, 4), 2 * r_big + 1)
+    k, lf, resp, gnorm = _filters(float(bq[0]), float(bq[1]), round(s, 4))
     K = k.shape[0]
     h = K // 2
     # the kernels read C-contiguous uint16 frames as they are, others as float32

@@ -43,6 +43,7 @@ from numba import njit
 
 from ..sim.camera import project, unproject
 from ..sim.sensor import Sensor
+from . import _coarse_kernels as _coarse
 from .fullframe import _background
 from .tracking import streak_vectors_px
 
@@ -131,9 +132,8 @@ def find_blobs(image: np.ndarray, *, k_mask: float = 2.5, k_peak: float = 8.0,
     # on the 2 x 2-binned frame (its mean): a quarter of the pixels to label and sum;
     # the binned pixel's own 1/12 px^2 adds to both axes' variance alike, so the length
     # sqrt(12 (lambda_1 - lambda_2)) is unbiased by it
-    H2, W2 = f.shape[0] // 2, f.shape[1] // 2
-    g = cv2.resize(f[:2 * H2, :2 * W2].astype(np.float32), (W2, H2),
-                   interpolation=cv2.INTER_AREA) - np.float32(level)
+    # (extract._coarse_kernels.bin2: cv2.resize INTER_AREA by 2, read from the frame as it is)
+    g = _coarse.bin2(f, False) - np.float32(level)
     sm = cv2.blur(g, (3, 3))
     s_sm = sigma / 6.0
     mask = (sm > k_mask * s_sm).astype(np.uint8)

@@ -196,7 +196,7 @@ def test_bin2_is_the_2x2_mean_transposed_or_not(shape):
 
 @pytest.mark.parametrize("blur", [(-12.59, 21.81), (-3.78, 6.54), (0.0, 0.0)])
 def test_correlation_over_the_band_of_taps_is_opencvs(blur):
-    k = _filters(blur[0], blur[1], round(SIGMA, 4), 31)[0]
+    k = _filters(blur[0], blur[1], round(SIGMA, 4))[0]
     K, S = k.shape[0], 7
     assert np.sum(k.astype(np.float64) ** 2) == pytest.approx(1.0, abs=1e-6)
     lo, hi = patch._support(k)
