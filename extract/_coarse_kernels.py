@@ -385,14 +385,90 @@ def background(img, step, t):
                 r[y * w + x] = sub[y, x] - ((1 - b) * tm[j0, x] + b * tm[j1, x])
     else:
         mesh = np.empty((1, 1), np.float32)
-        level = _median(sub.ravel().copy())
+        flat = sub.ravel()
+        # integer grey levels: the medians by counting (the same values as the quickselect)
+        integral = _integral(flat)
+        level = _median_counts(flat, 1.0) if integral else math.nan
+        if not level == level:
+            level = _median(flat.copy())
         mesh[0, 0] = level
         for y in range(h):
             for x in range(w):
                 r[y * w + x] = sub[y, x] - np.float32(level)
-    r -= np.float32(_median(r.copy()))
+        if integral:
+            # r = sub - median(sub), exact in float32: its median is 0 and |r| a multiple
+            # of 1/2
+            a = np.abs(r)
+            mad = _median_counts(a, 2.0)
+            if mad == mad:
+                return mesh, level, _robust_rms(r, a, 1.4826 * mad)
+    r -= np.float32(_median_binned(r, 0.0, 0.25))
     a = np.abs(r)
-    mad = 1.4826 * _median(a.copy())
+    mad = 1.4826 * _median_binned(a, 0.25 * _COUNT_BINS / 2, 0.25)
+    return mesh, level, _robust_rms(r, a, mad)
+
+
+@njit(cache=True, fastmath=False)
+def _median_binned(a, centre, width):
+    """:func:`_median` of a (not reordered): the values counted in :data:`_COUNT_BINS`
+    bins of ``width`` about ``centre`` (and one below, one above), then the middle
+    one(s) selected among the values of their bin only.  The bins keep the order of the
+    values (rounding is monotonic), so this is the same order statistic; a middle value
+    in the open-ended bins falls back to selecting among all values."""
+    n = a.shape[0]
+    nb = _COUNT_BINS
+    lo = centre - width * (nb // 2)
+    inv = 1.0 / width
+    cnt = np.zeros(nb + 2, np.int64)
+    for i in range(n):
+        cnt[_bin_of(a[i], lo, inv, nb)] += 1
+    k = n // 2
+    b_top = b_low = -1
+    before_top = before_low = 0
+    c = 0
+    for j in range(nb + 2):
+        c2 = c + cnt[j]
+        if b_low < 0 and k >= 1 and c2 >= k:
+            b_low, before_low = j, c
+        if c2 > k:
+            b_top, before_top = j, c
+            break
+        c = c2
+    if b_top <= 0 or b_top >= nb + 1 or (n % 2 == 0 and (b_low <= 0 or b_low >= nb + 1)):
+        return _median(a.copy())
+    top = _select_in_bin(a, lo, inv, nb, b_top, cnt[b_top], k - before_top)
+    if n % 2:
+        return np.float64(top)
+    low = _select_in_bin(a, lo, inv, nb, b_low, cnt[b_low], k - 1 - before_low)
+    return (np.float64(low) + top) / 2.0
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _bin_of(v, lo, inv, nb):
+    q = (np.float64(v) - lo) * inv
+    if not q >= 0.0:
+        return 0
+    if q >= nb:
+        return nb + 1
+    return np.int64(q) + 1
+
+
+@njit(cache=True, fastmath=False)
+def _select_in_bin(a, lo, inv, nb, b, m, rank):
+    """The value of the given rank among the m values of a in bin b."""
+    buf = np.empty(m, np.float32)
+    q = 0
+    for i in range(a.shape[0]):
+        if _bin_of(a[i], lo, inv, nb) == b:
+            buf[q] = a[i]
+            q += 1
+    return _select(buf, rank)
+
+
+@njit(cache=True, fastmath=False)
+def _robust_rms(r, a, mad):
+    """The rms of the residuals r within 4 MAD-sigmas + 1 of 0, for :func:`background`
+    (``a`` = |r|; ``mad`` if none is)."""
     s = 0.0
     m = 0
     lim = 4.0 * mad + 1.0
@@ -400,7 +476,52 @@ def background(img, step, t):
         if a[i] < lim:
             s += np.float64(r[i]) * r[i]
             m += 1
-    return mesh, level, math.sqrt(s / m) if m > 0 else mad
+    return math.sqrt(s / m) if m > 0 else mad
+
+
+#: the integer values :func:`_median_counts` counts from the smallest up (those above
+#: share one bin: a median among them falls back to the quickselect)
+_COUNT_BINS = 8192
+
+
+@njit(cache=True, fastmath=False)
+def _integral(a):
+    """True if a (float32, not empty) holds integers only."""
+    if a.shape[0] == 0:
+        return False
+    for i in range(a.shape[0]):
+        if a[i] != np.floor(a[i]):
+            return False
+    return True
+
+
+@njit(cache=True, fastmath=False)
+def _median_counts(a, scale):
+    """:func:`_median` of a (not reordered) whose values times ``scale`` are integers, by
+    counting them from the smallest (:data:`_COUNT_BINS`): the same value (the middle one,
+    or the mean of the two middle ones); NaN if it lies beyond the counted range."""
+    n = a.shape[0]
+    base = a[0] * scale
+    for i in range(n):
+        base = min(base, a[i] * scale)
+    nb = _COUNT_BINS
+    cnt = np.zeros(nb + 1, np.int64)
+    for i in range(n):
+        cnt[min(np.int64(a[i] * scale - base), nb)] += 1
+    k = n // 2                     # the rank of _select's value; the lower half is 0 .. k - 1
+    below = -1
+    c = 0
+    for v in range(nb):
+        c2 = c + cnt[v]
+        if below < 0 and k >= 1 and c2 >= k:
+            below = v              # the largest of ranks 0 .. k - 1
+        if c2 > k:
+            top = np.float32((base + v) / scale)
+            if n % 2:
+                return np.float64(top)
+            return (np.float64(np.float32((base + below) / scale)) + np.float64(top)) / 2.0
+        c = c2
+    return math.nan
 
 
 @njit(cache=True, fastmath=False)
