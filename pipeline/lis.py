@@ -34,7 +34,7 @@ from ..extract.patterns import pattern_database
 from .frame import FrameData
 from .stages import register_stage
 
-__all__ = ["LostInSpace", "ScoreLis", "LisScore", "score_lis", "summarise_lis"]
+__all__ = ["LostInSpace", "ScoreLis", "LisScore", "score_lis", "summarise_lis", "CALIBRATED"]
 
 #: a wrong attitude off by more than this (deg) is a misidentification
 GROSS_DEG = 0.1
@@ -87,7 +87,9 @@ def score_lis(sol: LisSolution, C_true: np.ndarray, rate_true_rad_s: np.ndarray)
 
 def summarise_lis(scores) -> dict:
     """Rates and medians over frames: n, correct/wrong/gross/no-solution fractions,
-    median solve time (s), median cross-boresight and roll errors of the solved (arcsec)."""
+    median solve time (s), median cross-boresight and roll errors of the solved (arcsec),
+    and the median errors over their stated sigmas (``z_cross``, ``z_roll``; what
+    calibrated errors give: :data:`CALIBRATED`)."""
     n = len(scores)
     solved = [s for s in scores if s.solved]
 
@@ -103,7 +105,20 @@ def summarise_lis(scores) -> dict:
             "cross_boresight_arcsec": med([s.cross_boresight_arcsec for s in solved]),
             "roll_arcsec": med([s.roll_arcsec for s in solved]),
             "stars_matched": med([s.stars_matched for s in solved]),
-            "rate_err_deg_s": med([s.rate_err_deg_s for s in scores])}
+            "rate_err_deg_s": med([s.rate_err_deg_s for s in scores]),
+            # the errors in units of their own stated sigmas (calibration_of_errors)
+            "z_cross": med([s.cross_boresight_arcsec / s.sigma_cross_arcsec for s in solved]),
+            "z_roll": med([s.roll_arcsec / s.sigma_roll_arcsec for s in solved])}
+
+
+#: What errors that follow their stated covariance (Gaussian) give, for the figures of
+#: :func:`summarise_lis`: the median roll error over sigma_z (|N(0, 1)|: 0.674), the
+#: median cross-boresight error over sqrt(sigma_x^2 + sigma_y^2) (sigma_x = sigma_y: a
+#: Rayleigh variable over sqrt 2 sigma, sqrt(ln 2) = 0.833) and the fraction outside the
+#: 3-sigma test of ``correct`` (2 Phi(-3) + exp(-9) = 0.28 %): an honest covariance is
+#: "wrong" that often by chance, with no misidentification.
+CALIBRATED = {"z_roll": 0.6745, "z_cross": math.sqrt(math.log(2.0)),
+              "wrong": 2 * 0.5 * math.erfc(3 / math.sqrt(2)) + math.exp(-9.0)}
 
 
 class LostInSpace:

@@ -182,3 +182,22 @@ def test_pattern_candidates_are_every_pattern_within_tolerance(db):
             got = db.candidates(q, tol)
             np.testing.assert_array_equal(np.sort(got), brute)
             assert len(np.unique(got)) == len(got)
+
+
+def test_calibrated_expectations_of_the_lis_score():
+    """CALIBRATED (what an honest Gaussian covariance gives in score_lis's terms) against a
+    Monte Carlo of errors drawn from their stated sigmas (sigma_x = sigma_y), 2e6 draws:
+    the medians to 0.3 %, the fraction outside the 3-sigma test to 5 %."""
+    from starsmear.pipeline.lis import CALIBRATED
+
+    rng = np.random.default_rng(0)
+    n = 2_000_000
+    sx = sz = 1.0
+    ex, ey, ez = rng.normal(0, sx, n), rng.normal(0, sx, n), rng.normal(0, sz, n)
+    cb, s_cb = np.hypot(ex, ey), np.hypot(sx, sx)
+    z_cross, z_roll = np.median(cb / s_cb), np.median(np.abs(ez) / sz)
+    wrong = np.mean(~((cb <= 3 * s_cb) & (np.abs(ez) <= 3 * sz)))
+    assert z_cross == pytest.approx(CALIBRATED["z_cross"], rel=3e-3)
+    assert z_roll == pytest.approx(CALIBRATED["z_roll"], rel=3e-3)
+    assert wrong == pytest.approx(CALIBRATED["wrong"], rel=0.05)
+    assert 0.0027 < CALIBRATED["wrong"] < 0.0029

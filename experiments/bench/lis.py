@@ -216,6 +216,8 @@ def _pct(v: float) -> str:
 def run_section(opts: BenchOptions, sensor) -> list[Table]:
     import logging
 
+    from ...pipeline.lis import CALIBRATED
+
     n = opts.lis_pointings if opts.lis_pointings is not None else (20 if opts.quick else 1000)
     pf = opts.lis_peer_frames if opts.lis_peer_frames is not None else (5 if opts.quick else 100)
     peers = {k: v for k, v in (("tetra3rs", opts.tetra3rs_python),
@@ -230,14 +232,15 @@ def run_section(opts: BenchOptions, sensor) -> list[Table]:
         title=f"Lost in space, one frame ({n} random pointings per rate, 50 ms, default sensor)",
         columns=("rate °/s", "correct %", "wrong %", "gross %", "unsolved %",
                  "correct % (≤0.1°)", "median solve ms", "p95 ms", "tables cached ms",
-                 "cross-bore ″", "roll ″",
+                 "cross-bore ″", "roll ″", "z cross", "z roll",
                  "matched", "rate err °/s"),
         rows=tuple((r, _pct(s["correct"]), _pct(s["wrong"]), _pct(s["gross"]),
                     _pct(s["unsolved"]), _pct(fx), f"{s['t_solve_s'] * 1e3:.1f}",
                     f"{p95 * 1e3:.1f}", f"{tw * 1e3:.1f}", s["cross_boresight_arcsec"],
-                    s["roll_arcsec"], s["stars_matched"], s["rate_err_deg_s"])
+                    s["roll_arcsec"], s["z_cross"], s["z_roll"], s["stars_matched"],
+                    s["rate_err_deg_s"])
                    for r, s, fx, p95, tw in ours),
-        formats=("g", "", "", "", "", "", "", "", "", ".1f", ".1f", ".0f", ".3f"),
+        formats=("g", "", "", "", "", "", "", "", "", ".1f", ".1f", ".2f", ".2f", ".0f", ".3f"),
         notes=("Correct: solved with the cross-boresight error ≤ 3·sqrt(σx² + σy²) and the "
                "roll error ≤ 3·σz of the solution's own covariance; wrong: solved and not "
                "correct; gross: wrong by more than 0.1°.  Solve time: `solve_image` wall "
@@ -245,7 +248,14 @@ def run_section(opts: BenchOptions, sensor) -> list[Table]:
                "+ attitude, one process, OpenCV on one thread; a new rate's detector filter "
                "tables are built in it (`extract.fullframe`, cached per streak); 'tables "
                "cached': the same frame solved again (a steady rate).  Errors: medians of the "
-               "solved frames; rate error: |ω̂ ∓ ω| (the image gives ω up to sign).  Targets: correct ≥ 99.5 % at 0-5 °/s, ≥ 99 % at 10 °/s, "
+               "solved frames; rate error: |ω̂ ∓ ω| (the image gives ω up to sign).  "
+               "z cross, z roll: the medians of the errors over their own stated sigmas "
+               f"(sqrt(σx² + σy²), σz); errors that follow the stated covariance give "
+               f"{CALIBRATED['z_cross']:.2f} and {CALIBRATED['z_roll']:.2f}, and are "
+               f"outside the 3σ test of 'correct' {100 * CALIBRATED['wrong']:.2f} % of the "
+               "time by chance (2Φ(-3) + e⁻⁹): a 'wrong' that is not gross is such a tail, "
+               "an honest covariance is wrong that often, and only a misidentification is "
+               "gross.  Targets: correct ≥ 99.5 % at 0-5 °/s, ≥ 99 % at 10 °/s, "
                "wrong ≤ 0.1 %, median ≤ 15 ms.",
                "Pattern database: " + ", ".join(f"{k} {v:.1f} s" for k, v in builds.items())))
     tables = [main, Table(
