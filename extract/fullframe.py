@@ -332,14 +332,15 @@ def _filters(bx: float, by: float, sigma_px: float):
     # kernel about their middles: the response at phase -ph is that at +ph turned by
     # 180 degrees, so half the table (j P + i < P^2 / 2) is correlated, the rest mirrored
     jj, ii = np.divmod(np.arange(_PHASES * _PHASES // 2), _PHASES)
-    g = (trail_density_grid(cg, np.stack([ph[ii], ph[jj]], axis=1), blur, sigma_px)
-         / gnorm).astype(np.float32)
+    # the phases' grids side by side (float32, unit norm), correlated in one call
+    # (OpenCV's DFT then serves them all: 1.5-2.4x faster than one call each; the same to
+    # float32 rounding)
+    G = len(cg)
+    side = np.zeros((G, len(jj), G), np.float32)
+    trail_density_grid(cg, np.stack([ph[ii], ph[jj]], axis=1), blur, sigma_px,
+                       divide_by=gnorm, out=side.transpose(1, 0, 2))
     resp = np.empty((_PHASES, _PHASES, 2 * K - 1, 2 * K - 1), np.float32)  # all written below
-    # the phases' grids side by side, correlated in one call (OpenCV's DFT then serves
-    # them all: 1.5-2.4x faster than one call each; the same to float32 rounding)
-    G = g.shape[1]
-    mt = cv2.matchTemplate(np.ascontiguousarray(g.transpose(1, 0, 2).reshape(G, -1)), k,
-                           cv2.TM_CCORR)
+    mt = cv2.matchTemplate(side.reshape(G, -1), k, cv2.TM_CCORR)
     for n, (j, i) in enumerate(zip(jj, ii)):
         resp[j, i] = mt[:, n * G:n * G + 2 * K - 1]
         resp[_PHASES - 1 - j, _PHASES - 1 - i] = resp[j, i, ::-1, ::-1]

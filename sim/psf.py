@@ -231,8 +231,8 @@ def _trail_density_one(dx, dy, bx: float, by: float, s: float) -> np.ndarray:
 TRAIL_CUTOFF_SIGMA = 8.0
 
 
-def trail_density_grid(grid_px: np.ndarray, shifts_px: np.ndarray, blur_px, sigma_px: float
-                       ) -> np.ndarray:
+def trail_density_grid(grid_px: np.ndarray, shifts_px: np.ndarray, blur_px, sigma_px: float,
+                       *, divide_by: float = 1.0, out: np.ndarray | None = None) -> np.ndarray:
     """:func:`trail_density` on a square grid, for many sub-pixel shifts, compiled.
 
     ``out[n, r, c]`` is ``trail_density(grid[c] - shifts[n, 0], grid[r] - shifts[n, 1])``:
@@ -251,24 +251,33 @@ def trail_density_grid(grid_px: np.ndarray, shifts_px: np.ndarray, blur_px, sigm
         The streak's midpoints (x, y) (px).
     blur_px : (2,) array
     sigma_px : float
+    divide_by : float
+        Each value divided by it (before ``out``'s dtype is applied).
+    out : (S, G, G) array of zeros, optional
+        Filled instead of a new float64 array (any dtype, any strides: e.g. a view of
+        the grids side by side).
 
     Returns
     -------
-    (S, G, G) float64 array
+    (S, G, G) array: ``out``, or a new float64 one
     """
     g = np.ascontiguousarray(grid_px, dtype=float)
     sh = np.ascontiguousarray(np.reshape(shifts_px, (-1, 2)), dtype=float)
     if len(g) > 1 and not np.allclose(np.diff(g), g[1] - g[0], rtol=0, atol=1e-12 * len(g)):
         raise ValueError("trail_density_grid needs an evenly spaced grid")
     b = np.asarray(blur_px, dtype=float).reshape(2)
-    out = np.zeros((len(sh), len(g), len(g)))
+    if out is None:
+        out = np.zeros((len(sh), len(g), len(g)))
+    elif out.shape != (len(sh), len(g), len(g)):
+        raise ValueError(f"trail_density_grid: out has shape {out.shape}, not "
+                         f"{(len(sh), len(g), len(g))}")
     _trail_grid(g, sh, float(b[0]), float(b[1]), float(sigma_px), TRAIL_CUTOFF_SIGMA,
-                STATIC_LENGTH_PX, out)
+                STATIC_LENGTH_PX, float(divide_by), out)
     return out
 
 
 @njit(cache=True, fastmath=False)
-def _trail_grid(g, sh, bx, by, s, cut, static, out):
+def _trail_grid(g, sh, bx, by, s, cut, static, div, out):
     L = math.hypot(bx, by)
     small = L < static
     ux, uy = (1.0, 0.0) if small else (bx / L, by / L)
@@ -312,7 +321,7 @@ def _trail_grid(g, sh, bx, by, s, cut, static, out):
                     along = math.exp(a * a / -c) * norm
                 else:
                     along = (math.erf((a + half) / k) - math.erf((a - half) / k)) / (2 * L)
-                out[m, r, q] = across * along
+                out[m, r, q] = across * along / div
 
 
 def gaussian_profile_1d(centres_px: np.ndarray, mu_px: np.ndarray, sigma_px: float, *,
