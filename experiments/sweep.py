@@ -173,6 +173,20 @@ ONE_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
 WORKER_ENVIRON = {"MALLOC_ARENA_MAX": "1"}
 
 
+#: Dask settings of a local cluster (its nannies pass them to their workers).  Each worker
+#: runs the task in a thread beside its event loop, which by default wakes every 10 ms for
+#: the statistical profiler and every 20 ms for the tick, plus the memory and system
+#: monitors: ~220 context switches a second per worker, each taking the GIL from the
+#: task.  With these (no profiler: no dashboard shows it; the tick and the monitors
+#: 2-5 s and 1 s), 2 workers of ``render --frames 2000`` switched 16-19 times a second,
+#: and took 21.7-22.0 s against 23.3-26.1 s (41.3-41.9 CPU-s against 44.4-50.2; three
+#: runs each, alternating).  A remote scheduler's workers keep their own settings.
+QUIET_LOCAL_CLUSTER = {"distributed.worker.profile.enabled": False,
+                       "distributed.admin.tick.interval": "2s",
+                       "distributed.admin.system-monitor.interval": "5s",
+                       "distributed.worker.memory.monitor-interval": "1s"}
+
+
 def start_warm_forkserver(warm: str = "all") -> bool:
     """Start the forkserver that the local workers are forked from, warm.
 
@@ -416,7 +430,8 @@ def _run_on_dask(func, missing: list, pdir: Path, bar: Progress, *, args_of, nam
     # the method is read whenever a nanny starts a worker process, also when it restarts a lost one
     with dask.config.set({"distributed.worker.multiprocessing-method": start_method,
                           **{f"distributed.nanny.pre-spawn-environ.{k}": v
-                             for k, v in WORKER_ENVIRON.items()}}):
+                             for k, v in WORKER_ENVIRON.items()},
+                          **(QUIET_LOCAL_CLUSTER if scheduler is None else {})}):
         client, cluster = _client(workers, scheduler, spawned=start_method == "spawn")
         try:
             futures = {client.submit(func, *args_of(t), key=f"{key_prefix}-{name_of(t)}",

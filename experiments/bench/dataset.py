@@ -7,9 +7,10 @@ end (imports, catalog, cluster start, every FITS file and the index), interleave
 * ``--workers 1``: in this process, no cluster (the default);
 * a local Dask cluster of 1 worker (the same code path as 2: Dask's own scaling);
 * ``--workers 2``: a local Dask cluster of 2 workers forked from the warm forkserver;
-* the machine's ceiling: two plain in-process renders of N/2 frames each, started together
-  (no scheduler, no transfer): the most any 2-worker run can get from these 2 cores, which
-  share memory bandwidth and caches.
+* the machine's ceiling: the job's two halves of frames rendered by two plain processes
+  started together (:data:`_HALF`: the in-process command's tasks, no scheduler, no
+  transfer): the most any 2-worker run can get from these 2 cores, which share memory
+  bandwidth and caches.
 
 Sizes: :attr:`BenchOptions.dataset_frames` (default 200, 1000, 2000; ``--dataset-frames``),
 the scene of the ``frames`` section.  A straight-line fit of wall time against frames gives
@@ -48,21 +49,46 @@ job = FrameJob(ra_deg=80.0, dec_deg=30.0, rate_deg_s=(3.0, 0.0, 0.0), exposure_m
 render_frames(job, workers=1, force_cluster=True, progress=False)
 """
 
+#: One half of the job's frames, [first, stop), rendered in this process as the in-process
+#: command renders them (its tasks, render_chunk), without the index: the ceiling's two
+#: halves are the job's own frames, the same work as the clusters' (the sky's density, and
+#: so a frame's cost, changes along the sequence: both halves of frames 0 .. N/2 would
+#: measure another job).
+_HALF = """
+import sys
+from dataclasses import asdict
+import numpy as np
+from ..dataset import FrameJob, default_chunk_frames, render_chunk
+from ...sim.scene import sequence_attitudes, sequence_times
+n, seed, out, first, stop = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], int(sys.argv[4]), int(sys.argv[5])
+job = FrameJob(ra_deg=80.0, dec_deg=30.0, rate_deg_s=(3.0, 0.0, 0.0), exposure_ms=50.0,
+               interval_ms=50.0, frames=n, seed=seed, output=out)
+sensor = job.make_sensor()
+Cs = sequence_attitudes(np.radians(job.ra_deg), np.radians(job.dec_deg), np.radians(job.roll_deg),
+                        job.motion(sensor), sequence_times(n, job.interval_ms * 1e-3))
+step = default_chunk_frames(n, 1)
+for a in range(first, stop, step):
+    b = min(a + step, stop)
+    render_chunk(asdict(job), a, b, Cs[a:b])
+"""
+
 CONFIGS = (  # (label, workers, local cluster)
     ("`--workers 1`: in-process, no cluster", 1, False),
     ("local Dask cluster, 1 worker", 1, True),
     ("`--workers 2`: local Dask cluster, 2 workers", 2, True),
-    ("the machine's ceiling: two in-process renders of N/2 frames at once", 2, False),
+    ("the machine's ceiling: the two halves in two plain processes at once", 2, False),
 )
 
 
 def _run(frames: int, workers: int, cluster: bool, out: Path, seed: int) -> float:
     env = {**os.environ, **_ONE_THREAD}
     if workers == 2 and not cluster:  # no scheduler at all: what 2 cores give this work
-        halves = [(frames // 2, out.with_name("A.fits")), (frames - frames // 2, out)]
+        code = _HALF.replace("from ...", "from starsmear.").replace("from ..", "from starsmear.experiments.")
+        halves = [(0, frames // 2), (frames // 2, frames)]
         t0 = time.perf_counter()
-        procs = [subprocess.Popen(ours_command(k, o, seed), stdout=subprocess.DEVNULL,
-                                  stderr=subprocess.DEVNULL, env=env) for k, o in halves]
+        procs = [subprocess.Popen([sys.executable, "-c", code, str(frames), str(seed), str(out),
+                                   str(a), str(b)], stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL, env=env) for a, b in halves]
         if any(p.wait() for p in procs):
             raise RuntimeError("a render of the ceiling configuration failed")
         return time.perf_counter() - t0
