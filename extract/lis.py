@@ -102,7 +102,8 @@ def catalog_positions(epoch: str | None, catalog=None):
 
 
 def detection_cov_px(det: np.ndarray, sensor: Sensor, sf: StreakField, blur: np.ndarray,
-                     sigma_px: np.ndarray, *, refined: np.ndarray | None = None) -> np.ndarray:
+                     sigma_px: np.ndarray, *, refined: np.ndarray | None = None,
+                     streaks: np.ndarray | None = None) -> np.ndarray:
     """Centroid covariances (n, 2, 2) px^2: ``sigma_px`` across the local streak, and along
     it that plus the template mismatch.
 
@@ -111,12 +112,13 @@ def detection_cov_px(det: np.ndarray, sensor: Sensor, sf: StreakField, blur: np.
     two segments of different length has a flat top |b(p) - b_0| long, and the peak
     lies anywhere on it: a uniform error of that width, variance |b(p) - b_0|^2 / 12,
     along the streak; a star ``refined`` along its own streak has no such term.
+    ``streaks``: the field's b(p) (n, 2) at the detections, if already computed.
     """
     n = len(det)
     s2 = np.square(sigma_px)
     if n == 0 or sf.n_used == 0:
         return s2[:, None, None] * np.eye(2)[None]
-    b = sf.streak_at(sensor, det["x"], det["y"])
+    b = sf.streak_at(sensor, det["x"], det["y"]) if streaks is None else streaks
     Lb = np.linalg.norm(b, axis=1)
     u = np.where(Lb[:, None] > 1e-9, b / np.maximum(Lb, 1e-9)[:, None], np.array([1.0, 0.0]))
     mis2 = np.sum(np.square(b - blur[None]), axis=1) / 12.0
@@ -249,10 +251,10 @@ def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
         det["x"], det["y"], moved = refine_along(img, det["x"], det["y"], det["bkg"], sensor, sf)
     else:
         moved = np.zeros(len(det), bool)
-    cov = detection_cov_px(det, sensor, sf, blur, sig, refined=moved)
+    b = sf.streak_at(sensor, det["x"], det["y"]) if sf.n_used and len(det) else None
+    cov = detection_cov_px(det, sensor, sf, blur, sig, refined=moved, streaks=b)
     along = None
-    if sf.n_used and len(det):
-        b = sf.streak_at(sensor, det["x"], det["y"])
+    if b is not None:
         Lb = np.linalg.norm(b, axis=1)
         if np.median(Lb) >= 2.0:          # streaks, not round spots: a direction per star
             along = b / np.maximum(Lb, 1e-9)[:, None]
