@@ -74,11 +74,10 @@ float32).
 
 The template is the same for the whole frame (the boresight streak of the
 context, ``ctx.blur_px`` of shape (2,)); rotation about the boresight makes
-streaks vary over the field and is not handled (known limitation).  The filter
-tables are built at the first frame of a new streak vector (2-4 ms at 3-10 deg/s,
-reported by the bench) and cached.  The result is the extractors' structured array
-(:data:`extract.detections.DETECTION_DTYPE`), one row per detection, in frame pixels.
-:func:`extract.matching.match_truth` scores detections against a frame's
+streaks vary over the field and is not handled (known limitation).  The filter tables are
+built for a new streak vector (1.1-3.4 ms at 0-10 deg/s) and cached.  The result is the
+extractors' structured array (:data:`extract.detections.DETECTION_DTYPE`), one row per
+detection, in frame pixels; :func:`extract.matching.match_truth` scores it against a frame's
 truth (recall of guide stars, false alarms).
 """
 
@@ -332,13 +331,12 @@ def _filters(bx: float, by: float, sigma_px: float):
     # kernel about their middles: the response at phase -ph is that at +ph turned by
     # 180 degrees, so half the table (j P + i < P^2 / 2) is correlated, the rest mirrored
     jj, ii = np.divmod(np.arange(_PHASES * _PHASES // 2), _PHASES)
-    # the phases' grids side by side (float32, unit norm), correlated in one call
-    # (OpenCV's DFT then serves them all: 1.5-2.4x faster than one call each; the same to
-    # float32 rounding)
+    # the phases' grids side by side (float32, unit norm) in one correlation (1.5-2.4x
+    # faster than one call each: OpenCV's DFT serves them all; the same to float32 rounding)
     G = len(cg)
     side = np.zeros((G, len(jj), G), np.float32)
-    trail_density_grid(cg, np.stack([ph[ii], ph[jj]], axis=1), blur, sigma_px,
-                       divide_by=gnorm, out=side.transpose(1, 0, 2))
+    trail_density_grid(cg, np.stack([ph[ii], ph[jj]], axis=1), blur, sigma_px, divide_by=gnorm,
+                       out=side.transpose(1, 0, 2))
     resp = np.empty((_PHASES, _PHASES, 2 * K - 1, 2 * K - 1), np.float32)  # all written below
     mt = cv2.matchTemplate(side.reshape(G, -1), k, cv2.TM_CCORR)
     for n, (j, i) in enumerate(zip(jj, ii)):
