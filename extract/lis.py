@@ -30,7 +30,6 @@ import numpy as np
 from ..sim.camera import unproject
 from ..sim.sensor import Sensor
 from .context import FrameContext
-from .detections import empty_detections
 from .fullframe import FullFrameConfig, detect_streaks
 from .identify import Identification, IdentifyConfig, identify
 from .patterns import PatternDatabase, pattern_database
@@ -216,7 +215,8 @@ def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
     Parameters
     ----------
     image : (H, W) array
-        Grey levels (uint16 or float), indexed [y, x]; the sensor's size.
+        Grey levels (uint16 or float), indexed [y, x]; the sensor's size, at least 8 x 8 px
+        (smaller: StarsmearError).
     sensor : Sensor
         The camera model and PSF (its noise parameters are not used: the
         background and noise are measured on the image).
@@ -232,6 +232,12 @@ def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
         (:func:`extract.streakfield.refine_along`).
     """
     t0 = time.perf_counter()
+    shape = np.shape(image)
+    if len(shape) != 2 or min(shape) < 8:
+        from ..core.errors import StarsmearError
+
+        raise StarsmearError(f"solve_image needs a 2-D image of at least 8 x 8 px, got shape "
+                             f"{shape}")
     if db is None:
         db = pattern_database(sensor_fov_deg(sensor))
     image, bg = _dithered_if_quantised(np.asarray(image))
@@ -242,7 +248,7 @@ def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
         blur = np.zeros(2)
     ctx = FrameContext(sensor=sensor, exposure_s=exposure_s, blur_px=blur)
     img = np.asarray(image)
-    det = detect_streaks(img, ctx, config=detector) if min(img.shape) >= 8 else empty_detections(0)
+    det = detect_streaks(img, ctx, config=detector)
     t1 = time.perf_counter()
     L = float(math.hypot(*blur))
     sig = detection_sigma_px(det, sensor, L)

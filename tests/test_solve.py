@@ -13,6 +13,7 @@ import math
 import numpy as np
 import pytest
 
+from starsmear.core.errors import StarsmearError
 from starsmear.extract.attitude import attitude_error_arcsec
 from starsmear.extract.lis import sensor_fov_deg, solve_image
 from starsmear.extract.patterns import (
@@ -201,3 +202,11 @@ def test_calibrated_expectations_of_the_lis_score():
     assert z_roll == pytest.approx(CALIBRATED["z_roll"], rel=3e-3)
     assert wrong == pytest.approx(CALIBRATED["wrong"], rel=0.05)
     assert 0.0027 < CALIBRATED["wrong"] < 0.0029
+
+
+@pytest.mark.parametrize("shape", [(0, 0), (1, 1), (7, 40), (64,), (8, 8, 3)])
+def test_solve_image_refuses_what_is_not_an_image(db, shape):
+    """From Python, an empty, tiny or non-2-D array is one clear error (it was an OpenCV
+    assertion for < 2 x 2); the CLI's loader refuses them before (tests/test_solve_cli.py)."""
+    with pytest.raises(StarsmearError, match="at least 8 x 8 px"):
+        solve_image(np.zeros(shape, np.uint16), SENSOR, exposure_s=0.05, db=db)
