@@ -96,6 +96,16 @@ class FrameJob:
         return sequence_motion(prof, sensor, self.exposure_ms * 1e-3, rate)
 
 
+    def attitudes(self, motion) -> np.ndarray:
+        """Every frame's mid-exposure attitude (frames, 3, 3) under ``motion``
+        (:meth:`motion`): what :func:`render_frames` gives its tasks."""
+        from ..sim.scene import sequence_attitudes, sequence_times
+
+        return sequence_attitudes(np.radians(self.ra_deg), np.radians(self.dec_deg),
+                                  np.radians(self.roll_deg), motion,
+                                  sequence_times(self.frames, self.interval_ms * 1e-3))
+
+
 def frame_path(output: str | Path, k: int, frames: int) -> Path:
     """The file of frame k: ``output`` itself for one frame, else ``STEM_kkkk.SUFFIX``."""
     path = Path(output)
@@ -198,7 +208,7 @@ def render_frames(job: FrameJob, *, workers: int | None = 1, scheduler: str | No
     """
     if chunk_frames is None:
         chunk_frames = default_chunk_frames(job.frames, None if scheduler else workers or 1)
-    from ..sim.scene import sequence_attitudes, sequence_times
+    from ..sim.scene import sequence_times
     from .results_io import write_rows
     from .sweep import prepare_parts, resumable, run_task_list
 
@@ -226,8 +236,7 @@ def render_frames(job: FrameJob, *, workers: int | None = 1, scheduler: str | No
             for stale in p.parent.glob(f".{p.name}.*"):
                 stale.unlink(missing_ok=True)
     tasks = [(a, min(a + chunk_frames, job.frames)) for a in range(0, job.frames, chunk_frames)]
-    Cs = sequence_attitudes(np.radians(job.ra_deg), np.radians(job.dec_deg),
-                            np.radians(job.roll_deg), motion, t)
+    Cs = job.attitudes(motion)
     jmap = asdict(job)
     with resumable(pdir, created, "f*.json", resume_opt="--resume", kept="finished frames"):
         run_task_list(render_chunk, tasks, pdir, args_of=lambda tk: (jmap, tk[0], tk[1],

@@ -378,6 +378,7 @@ def background(img, step, t):
                         q += 1
                 mesh[ty, tx] = _median(v)
         level = _median(mesh.ravel().copy())
+        exact = False                    # residuals from an interpolated mesh
         tm = _mesh_columns(mesh, w)
         for y in range(h):
             j0, j1, b = _mesh_row(y, h, mh)
@@ -385,39 +386,31 @@ def background(img, step, t):
                 r[y * w + x] = sub[y, x] - ((1 - b) * tm[j0, x] + b * tm[j1, x])
     else:
         mesh = np.empty((1, 1), np.float32)
-        flat = sub.ravel()
-        # integer grey levels: the medians by counting (the same values as the quickselect)
-        integral = _integral(flat)
-        level = _median_counts(flat, 1.0) if integral else math.nan
-        if not level == level:
-            level = _median(flat.copy())
+        # the grey levels binned from the smallest (integer levels: one per bin)
+        exact = _integral(sub.ravel())
+        level = _median_binned(sub.ravel(), np.float64(sub.min()), 1.0, exact)
         mesh[0, 0] = level
         for y in range(h):
             for x in range(w):
                 r[y * w + x] = sub[y, x] - np.float32(level)
-        if integral:
-            # r = sub - median(sub), exact in float32: its median is 0 and |r| a multiple
-            # of 1/2
-            a = np.abs(r)
-            mad = _median_counts(a, 2.0)
-            if mad == mad:
-                return mesh, level, _robust_rms(r, a, 1.4826 * mad)
-    r -= np.float32(_median_binned(r, 0.0, 0.25))
+    # the residuals binned about 0, their absolute values from 0 (integer levels less
+    # their median: multiples of 1/2, one per bin)
+    r -= np.float32(_median_binned(r, -0.25 * (_COUNT_BINS // 2), 0.25, exact))
     a = np.abs(r)
-    mad = 1.4826 * _median_binned(a, 0.25 * _COUNT_BINS / 2, 0.25)
+    mad = 1.4826 * _median_binned(a, 0.0, 0.25, exact)
     return mesh, level, _robust_rms(r, a, mad)
 
 
 @njit(cache=True, fastmath=False)
-def _median_binned(a, centre, width):
+def _median_binned(a, lo, width, exact):
     """:func:`_median` of a (not reordered): the values counted in :data:`_COUNT_BINS`
-    bins of ``width`` about ``centre`` (and one below, one above), then the middle
-    one(s) selected among the values of their bin only.  The bins keep the order of the
-    values (rounding is monotonic), so this is the same order statistic; a middle value
-    in the open-ended bins falls back to selecting among all values."""
+    bins of ``width`` from ``lo`` (and one below, one above), then the middle one(s)
+    selected among the values of their bin only, or, if ``exact`` (every value is lo plus
+    a whole number of widths: integer grey levels), read off their bin.  The bins keep
+    the order of the values (rounding is monotonic), so this is the same order statistic;
+    a middle value in the open-ended bins falls back to selecting among all values."""
     n = a.shape[0]
     nb = _COUNT_BINS
-    lo = centre - width * (nb // 2)
     inv = 1.0 / width
     cnt = np.zeros(nb + 2, np.int64)
     for i in range(n):
@@ -436,10 +429,16 @@ def _median_binned(a, centre, width):
         c = c2
     if b_top <= 0 or b_top >= nb + 1 or (n % 2 == 0 and (b_low <= 0 or b_low >= nb + 1)):
         return _median(a.copy())
-    top = _select_in_bin(a, lo, inv, nb, b_top, cnt[b_top], k - before_top)
+    if exact:
+        top = np.float32(lo + (b_top - 1) * width)
+    else:
+        top = _select_in_bin(a, lo, inv, nb, b_top, cnt[b_top], k - before_top)
     if n % 2:
         return np.float64(top)
-    low = _select_in_bin(a, lo, inv, nb, b_low, cnt[b_low], k - 1 - before_low)
+    if exact:
+        low = np.float32(lo + (b_low - 1) * width)
+    else:
+        low = _select_in_bin(a, lo, inv, nb, b_low, cnt[b_low], k - 1 - before_low)
     return (np.float64(low) + top) / 2.0
 
 
@@ -479,8 +478,7 @@ def _robust_rms(r, a, mad):
     return math.sqrt(s / m) if m > 0 else mad
 
 
-#: the integer values :func:`_median_counts` counts from the smallest up (those above
-#: share one bin: a median among them falls back to the quickselect)
+#: bins of :func:`_median_binned` (8192 grey levels, or 2048 DN at 1/4 DN)
 _COUNT_BINS = 8192
 
 
@@ -493,35 +491,6 @@ def _integral(a):
         if a[i] != np.floor(a[i]):
             return False
     return True
-
-
-@njit(cache=True, fastmath=False)
-def _median_counts(a, scale):
-    """:func:`_median` of a (not reordered) whose values times ``scale`` are integers, by
-    counting them from the smallest (:data:`_COUNT_BINS`): the same value (the middle one,
-    or the mean of the two middle ones); NaN if it lies beyond the counted range."""
-    n = a.shape[0]
-    base = a[0] * scale
-    for i in range(n):
-        base = min(base, a[i] * scale)
-    nb = _COUNT_BINS
-    cnt = np.zeros(nb + 1, np.int64)
-    for i in range(n):
-        cnt[min(np.int64(a[i] * scale - base), nb)] += 1
-    k = n // 2                     # the rank of _select's value; the lower half is 0 .. k - 1
-    below = -1
-    c = 0
-    for v in range(nb):
-        c2 = c + cnt[v]
-        if below < 0 and k >= 1 and c2 >= k:
-            below = v              # the largest of ranks 0 .. k - 1
-        if c2 > k:
-            top = np.float32((base + v) / scale)
-            if n % 2:
-                return np.float64(top)
-            return (np.float64(np.float32((base + below) / scale)) + np.float64(top)) / 2.0
-        c = c2
-    return math.nan
 
 
 @njit(cache=True, fastmath=False)

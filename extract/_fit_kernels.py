@@ -22,49 +22,19 @@ import math
 import numpy as np
 from numba import njit
 
-from ..sim.camera import pixel
+from ..sim.attitude import rotated_row_major
+from ..sim.camera import rotated_pixels
 
 __all__ = ["gauss_newton_attitude", "streak_irls", "along_correlation"]
 
 
 @njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _rotate_by(d0, d1, d2, C):
-    """exp([-d]x) C: the rotation by the vector -d (rad) applied after C (Rodrigues)."""
-    th = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-    out = np.empty((3, 3))
-    if th == 0.0:
-        out[:] = C
-        return out
-    k0, k1, k2 = -d0 / th, -d1 / th, -d2 / th
-    s, c = math.sin(th), math.cos(th)
-    t = 1.0 - c
-    R = np.empty((3, 3))
-    R[0, 0] = c + t * k0 * k0
-    R[0, 1] = t * k0 * k1 - s * k2
-    R[0, 2] = t * k0 * k2 + s * k1
-    R[1, 0] = t * k1 * k0 + s * k2
-    R[1, 1] = c + t * k1 * k1
-    R[1, 2] = t * k1 * k2 - s * k0
-    R[2, 0] = t * k2 * k0 - s * k1
-    R[2, 1] = t * k2 * k1 + s * k0
-    R[2, 2] = c + t * k2 * k2
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = R[i, 0] * C[0, j] + R[i, 1] * C[1, j] + R[i, 2] * C[2, j]
-    return out
-
-
-@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _residuals(ref, C, xy, cam, r):
-    """r[i] = xy[i] - pixel(C ref[i])."""
-    for i in range(ref.shape[0]):
-        u0, u1, u2 = ref[i, 0], ref[i, 1], ref[i, 2]
-        sx = C[0, 0] * u0 + C[0, 1] * u1 + C[0, 2] * u2
-        sy = C[1, 0] * u0 + C[1, 1] * u1 + C[1, 2] * u2
-        sz = C[2, 0] * u0 + C[2, 1] * u1 + C[2, 2] * u2
-        px, py = pixel(sx, sy, sz, cam)
-        r[i, 0] = xy[i, 0] - px
-        r[i, 1] = xy[i, 1] - py
+def _residuals(refT, C, xy, cam, px, py, r):
+    """r[i] = xy[i] - pixel(C ref[i]) (:func:`sim.camera.rotated_pixels`; refT is (3, n))."""
+    rotated_pixels(refT, C, cam, px, py)
+    for i in range(refT.shape[1]):
+        r[i, 0] = xy[i, 0] - px[0, i]
+        r[i, 1] = xy[i, 1] - py[0, i]
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -89,13 +59,16 @@ def gauss_newton_attitude(ref, C0, xy, R0, J, along, cam, iters):
     (n, 2, 2) and the mask of the stars in use.
     """
     n = ref.shape[0]
-    C = C0.copy()
+    C = np.empty((1, 3, 3))          # the layout of rotated_pixels and rotated_row_major
+    C[0] = C0
+    refT = np.ascontiguousarray(ref.T)
+    px, py = np.empty((1, n)), np.empty((1, n))
     R = R0.copy()
     use = np.ones(n, np.bool_)
     r = np.empty((n, 2))
     rescale = along.shape[0] == n and n >= 6
     for it in range(iters):
-        _residuals(ref, C, xy, cam, r)
+        _residuals(refT, C, xy, cam, px, py, r)
         F = np.zeros((3, 3))
         g = np.zeros(3)
         for i in range(n):
@@ -111,9 +84,9 @@ def gauss_newton_attitude(ref, C0, xy, R0, J, along, cam, iters):
                 for j in range(3):
                     F[k, j] += jr0 * J[i, 0, j] + jr1 * J[i, 1, j]
         dv = np.linalg.solve(F, g)
-        C = _rotate_by(dv[0], dv[1], dv[2], C)
+        rotated_row_major(C[0].copy(), -dv[0], -dv[1], -dv[2], C, 0)     # C <- R(-d) C
         if rescale and it >= 1:
-            _residuals(ref, C, xy, cam, r)
+            _residuals(refT, C, xy, cam, px, py, r)
             ra = np.empty(n)
             rc = np.empty(n)
             va = np.empty(n)
@@ -152,7 +125,7 @@ def gauss_newton_attitude(ref, C0, xy, R0, J, along, cam, iters):
                     kept += use[i]
                 if kept < max(6, n // 2):
                     use[:] = True
-    return C, R, use
+    return C[0].copy(), R, use
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")

@@ -25,6 +25,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import erfinv
 
 from ..core.errors import StarsmearError
 from ..extract.attitude import attitude_error_arcsec
@@ -106,7 +107,7 @@ def summarise_lis(scores) -> dict:
             "roll_arcsec": med([s.roll_arcsec for s in solved]),
             "stars_matched": med([s.stars_matched for s in solved]),
             "rate_err_deg_s": med([s.rate_err_deg_s for s in scores]),
-            # the errors in units of their own stated sigmas (calibration_of_errors)
+            # the errors in units of their own stated sigmas (CALIBRATED: honest ones)
             "z_cross": med([s.cross_boresight_arcsec / s.sigma_cross_arcsec for s in solved]),
             "z_roll": med([s.roll_arcsec / s.sigma_roll_arcsec for s in solved])}
 
@@ -117,7 +118,8 @@ def summarise_lis(scores) -> dict:
 #: Rayleigh variable over sqrt 2 sigma, sqrt(ln 2) = 0.833) and the fraction outside the
 #: 3-sigma test of ``correct`` (2 Phi(-3) + exp(-9) = 0.28 %): an honest covariance is
 #: "wrong" that often by chance, with no misidentification.
-CALIBRATED = {"z_roll": 0.6745, "z_cross": math.sqrt(math.log(2.0)),
+CALIBRATED = {"z_roll": math.sqrt(2.0) * float(erfinv(0.5)),
+              "z_cross": math.sqrt(math.log(2.0)),
               "wrong": 2 * 0.5 * math.erfc(3 / math.sqrt(2)) + math.exp(-9.0)}
 
 

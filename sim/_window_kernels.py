@@ -8,10 +8,10 @@
 * :func:`draw_pairs`: every pair's spot in the star's box, ``sum_k gy_k (x)
   gx_k`` over the sub-steps, one float64 matrix product per pair (BLAS);
 
-The profiles read the float32 tables of :func:`sim.smear.profile_table`
-(beyond +-J px from the spot, J = :func:`sim.smear.table_reach_px`, they are
+The profiles read the float32 tables of :func:`sim.profiles.profile_table`
+(beyond +-J px from the spot, J = :func:`sim.profiles.table_reach_px`, they are
 exactly zero; the weights there are below 1e-17); the value is
-``val + slope * t`` in float32 at the same phase as :func:`sim.smear.profiles`,
+``val + slope * t`` in float32 at the same phase as :func:`sim.profiles.profiles`,
 so the numbers are those of the full frame bit for bit.  No copy of the spot
 model here: the tables are built from the one model, :func:`sim.psf.pixel_gaussian`
 (the negligible-pair test in :func:`window_pairs` uses only a Gaussian tail
@@ -249,12 +249,12 @@ def _profiles(g, d, n, npx, val, slope, L, J, scale, o, t):
     """``scale`` x the profiles over pixels 0 .. npx - 1 of the n spots at ``d[:n]``, into g.
 
     Spot k into g[k npx:(k + 1) npx].  ``val``, ``slope``: the flattened
-    (PHASES + 1, L) tables of :func:`sim.smear.profile_table` for boxes of
+    (PHASES + 1, L) tables of :func:`sim.profiles.profile_table` for boxes of
     (L + 1) / 2 >= J + npx + 1 px, whose columns beyond offsets +-J are zero:
     pixel i at offset i - floor(d) from the spot is column (L - 1) / 2 + i -
     floor(d), so the pixels of a spot within J + 1 px of the span are one run
     of a row, and those of a farther spot a run of zeros.  The phase and its
-    float32 weight are those of :func:`sim.smear.profiles`.  ``o``, ``t``:
+    float32 weight are those of :func:`sim.profiles.profiles`.  ``o``, ``t``:
     work arrays (>= n) for the table entries and weights, computed first (a
     loop that vectorises); unsigned indices (no negative-index wrap-around)
     let the row loop vectorise too.
@@ -296,7 +296,7 @@ def draw_pairs(stack, xT, yT, box, org, wi, si, scale, val, slope, J, gxd, gyd, 
     val, slope : (PHASES + 1, L >= 2 (J + N) + 1) float32
         Profile tables (see :func:`_profiles`).
     J : int
-        Reach of the tables (:func:`sim.smear.table_reach_px`).
+        Reach of the tables (:func:`sim.profiles.table_reach_px`).
     gxd, gyd : (p, K, N) float64
         Directly evaluated profiles of the pairs over the window's columns and
         rows, used instead of the tables when given (p > 0).

@@ -11,7 +11,7 @@ point-sampled) Gaussian spots of all sub-steps are summed.  Per star this is
 x and y profiles (n, K, nx) and (n, K, ny) and one batched matrix product.
 The profiles are the one spot model, :func:`sim.psf.pixel_gaussian`:
 evaluated directly for K <= 4, otherwise interpolated in tables of it
-(:func:`profile_table`, also read by the window kernels).
+(:func:`sim.profiles.profile_table`, also read by the window kernels).
 
 Rolling shutter (``row_time_s > 0``): row y integrates over
 [t_y - T/2, t_y + T/2] with t_y = (y - (H - 1)/2) * row_time_s.  The
@@ -22,23 +22,22 @@ flux is conserved row by row.
 
 from __future__ import annotations
 
-import functools
 import logging
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy.special import ndtr
 
 from .attitude import AngularMotion, propagate, rotated_row_major
 from .camera import camera_constants, pixel, project, project_rotated
+from .profiles import profile_table, table_row
 from .psf import pixel_gaussian
 from .sensor import Sensor
 
-__all__ = ["Paths", "positions", "positions_each", "positions_about", "sample_paths", "substep_times", "substep_count", "path_substeps",
-           "boxes", "draw_paths", "accumulate", "on_detector_max", "path_lengths", "fast_ndtr", "profiles", "profile_table", "table_reach_px",
-           "PHASES", "NSIGMA"]
+__all__ = ["Paths", "positions", "positions_each", "positions_about", "sample_paths",
+           "substep_times", "substep_count", "path_substeps", "boxes", "draw_paths", "accumulate",
+           "on_detector_max", "path_lengths", "NSIGMA"]
 
 log = logging.getLogger(__name__)
 
@@ -205,143 +204,6 @@ def sample_paths(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion, s
     return Paths(t_s=t, dt_s=dt, x_px=x, y_px=y)
 
 
-_CDF_LIM = 8.5
-_CDF_STEP = 1.0 / 2048
-_CDF_Z = np.arange(-_CDF_LIM, _CDF_LIM + _CDF_STEP / 2, _CDF_STEP)
-_CDF_TAB = ndtr(_CDF_Z)
-_CDF_TAB[0], _CDF_TAB[-1] = 0.0, 1.0  # exact ends keep boxes summing to their full flux
-_CDF_SLOPE = np.append(np.diff(_CDF_TAB), 0.0)
-
-
-def fast_ndtr(z: np.ndarray) -> np.ndarray:
-    """The standard normal CDF by linear interpolation in a table of step 1/2048.
-
-    Absolute error below 4e-9 (h^2/8 max|phi'|), ~4x faster than
-    ``scipy.special.ndtr``; exactly 0 / 1 beyond |z| = 8.5 (true tails < 1e-17).
-    Differences of it over consecutive pixel edges telescope, so a box's sum is
-    exactly Phi(last edge) - Phi(first edge) of the table.
-    """
-    f = (np.asarray(z, dtype=float) + _CDF_LIM) * (1.0 / _CDF_STEP)
-    np.clip(f, 0.0, len(_CDF_TAB) - 1.0, out=f)
-    i = f.astype(np.intp)
-    f -= i
-    return _CDF_TAB[i] + f * _CDF_SLOPE[i]
-
-
-#: Sub-pixel phases of the tabulated 1-D profiles (:func:`profile_table`).
-PHASES = 2048
-#: Profiles are tabulated out to this many sigmas (beyond, the weights are < 1e-17).
-_TAB_NSIGMA = 8.5
-#: Boxes wider than this many pixels get their (larger) table built per call, not cached.
-_CACHE_MAX_PX = 512
-
-
-def table_reach_px(sigma_px: float) -> int:
-    """J: the tabulated profiles are exactly zero at offsets beyond +-J px from the spot."""
-    return int(math.ceil(_TAB_NSIGMA * sigma_px)) + 1
-
-
-def _table(sigma_px: float, npx: int, integrated: bool, dtype) -> tuple[np.ndarray, np.ndarray]:
-    """Value and slope tables (PHASES + 1, 2 npx - 1); see :func:`profile_table`."""
-    M = PHASES
-    J = table_reach_px(sigma_px)
-    o = np.arange(-J, J + 1, dtype=float)
-    ph = np.arange(M + 1, dtype=float) / M
-    d = o[None, :] - ph[:, None]  # pixel centre minus spot centre
-    base = pixel_gaussian(d, sigma_px, integrated=integrated)
-    val = np.zeros((M + 1, 2 * npx - 1))
-    c0 = npx - 1  # column of offset 0
-    lo, hi = max(-J, -c0), min(J, c0)
-    val[:, c0 + lo:c0 + hi + 1] = base[:, J + lo:J + hi + 1]
-    slope = np.zeros_like(val)
-    slope[:-1] = val[1:] - val[:-1]
-    val, slope = val.astype(dtype), slope.astype(dtype)
-    for a in (val, slope):
-        a.setflags(write=False)
-    return val, slope
-
-
-@functools.lru_cache(maxsize=8)
-def _cached_table(sigma_px, npx, integrated, dtype):
-    return _table(sigma_px, npx, integrated, dtype)
-
-
-def profile_table(sigma_px: float, npx: int, *, integrated: bool = True,
-                  dtype=np.float32) -> tuple[np.ndarray, np.ndarray]:
-    """Tabulated 1-D spot profiles for boxes of ``npx`` pixels.
-
-    Row p, column c holds the weight of the pixel at offset ``o = c - (npx - 1)``
-    from a spot at sub-pixel phase p / PHASES: Phi((o + 1/2 - p/M) / sigma) -
-    Phi((o - 1/2 - p/M) / sigma) (``integrated``) or the density at o.  The
-    second table is the forward difference to the next phase (for linear
-    interpolation in the phase).  Read-only; cached for boxes up to 512 px.
-    """
-    key = (float(sigma_px), int(npx), bool(integrated), np.dtype(dtype))
-    if npx > _CACHE_MAX_PX:
-        return _table(*key)
-    return _cached_table(*key)
-
-
-def profiles(d_px: np.ndarray, npx: int, sigma_px: float, *, integrated: bool = True,
-             dtype=np.float32) -> np.ndarray:
-    """1-D Gaussian profiles over the pixels 0 .. npx - 1 of spots at ``d_px``.
-
-    Parameters
-    ----------
-    d_px : (n, K) array
-        Spot centres in box coordinates (pixel centres at 0, 1, ...); every
-        centre must lie in [0, npx - 1].
-    npx : int
-        Box length.
-    sigma_px : float
-    integrated : bool
-        Pixel-integrated weights (normal-CDF differences at the pixel edges) or
-        the density sampled at the pixel centres.
-    dtype : float32 or float64
-        Of the table and the result.
-
-    Returns
-    -------
-    (n, K, npx) array
-        Linear interpolation in the sub-pixel phase of :func:`profile_table`:
-        the error is below PHASES^-2 / 8 max|d^2 w / dx^2| (~3e-8 of a
-        profile's peak for sigma ~ 1 px; tested against direct evaluation in
-        tests/test_render_smear.py).  The interpolation is linear in the phase,
-        so the sum over a box that holds the spot is that of the table rows
-        (1 - 2e-9 for a box of +-6 sigma) to rounding.
-    """
-    val, slope = profile_table(sigma_px, npx, integrated=integrated, dtype=dtype)
-    d = np.ascontiguousarray(d_px, dtype=float)
-    out = np.empty(d.shape + (npx,), dtype=val.dtype)
-    _profiles_kernel(val, slope, d.reshape(-1), out.reshape(-1, npx))
-    return out
-
-
-@njit(cache=True, fastmath=False)
-def _profiles_kernel(val, slope, d, out):
-    """Compiled :func:`profiles`: row i of ``out`` is :func:`_table_row` of centre d[i] (the
-    operations, and so the bits, of the numpy expression it replaces:
-    ``s = slope[p, start]; s *= t.astype(dtype); out = val[p, start] + s``)."""
-    for i in range(d.shape[0]):
-        _table_row(val, slope, d[i], out[i])
-
-
-@njit(inline="always")
-def _table_row(val, slope, d, o):
-    """o[c] = val[p, start + c] + slope[p, start + c] t in the table's precision: the phase
-    row p and fraction t of a centre ``d`` in box coordinates, ``start`` the table column of
-    the box's pixel 0.  Rows are taken as slices so that the loop vectorises."""
-    npx = o.shape[0]
-    m = math.floor(d)
-    q = (d - m) * PHASES
-    p = min(int(q), PHASES - 1)
-    t = val.dtype.type(q - p)
-    start = (npx - 1) - int(m)
-    v, s = val[p, start:start + npx], slope[p, start:start + npx]
-    for c in range(npx):
-        o[c] = v[c] + s[c] * t
-
-
 def _row_weights(rows: np.ndarray, t_s: np.ndarray, dt_s: float, *, exposure_s: float,
                  row_time_s: float, cy_rows: float) -> np.ndarray:
     """Fraction of the exposure that sub-step k spends inside row y's window.
@@ -428,7 +290,7 @@ def draw_paths(paths: Paths, flux_e: np.ndarray, sigma_px: float, *, exposure_s:
     default :func:`boxes` of these paths (a caller may pass those of a superset of them).
 
     With more than 4 sub-steps, each sub-step's x and y profiles come from
-    the float32 tables of :func:`profiles` (within ~1e-7 of a profile's
+    the float32 tables of :func:`sim.profiles.profiles` (within ~1e-7 of a profile's
     peak); static and slow paths (K <= 4) are evaluated directly in float64.
     The sum over sub-steps of the outer products is one float64 batched
     matrix product per chunk of stars (float32 accumulation over many
@@ -500,9 +362,9 @@ def _weighted_profiles(xval, xslope, yval, yslope, dx, dy, t_s, half_dt, exposur
             for r in range(ny):
                 t_row[r] = (np.float64(y0[i] + r) - cy_rows) * row_time_s
         for k in range(K):
-            _table_row(xval, xslope, dx[i, k], gx[i, k])  # float32 values, widened
+            table_row(xval, xslope, dx[i, k], gx[i, k])  # float32 values, widened
             o = gy[i, k]
-            _table_row(yval, yslope, dy[i, k], o)
+            table_row(yval, yslope, dy[i, k], o)
             if rolling:
                 a_lo = t_s[k] - half_dt
                 a_hi = t_s[k] + half_dt

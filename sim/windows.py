@@ -61,6 +61,7 @@ from .camera import camera_constants
 from .detector import detector_chain
 from .frame import empty_truth
 from .noise import DetectorEffects
+from .profiles import profile_table, table_reach_px
 from .render import _truth, normalize_rng, on_detector_peak, star_rates
 from .scene import Scene, scene_sensor
 from .sensor import Sensor
@@ -72,10 +73,8 @@ from .smear import (
     _row_weights,
     draw_paths,
     path_substeps,
-    profile_table,
     substep_count,
     substep_times,
-    table_reach_px,
 )
 
 __all__ = ["WindowStack", "render_windows", "window_origins", "NEGLIGIBLE_E"]
@@ -215,7 +214,7 @@ def _draw(stack: np.ndarray, xT: np.ndarray, yT: np.ndarray, box: np.ndarray, fl
 
     ``xT, yT`` (K, n): the stars' sub-step pixels at times ``t_s`` (steps of
     ``dt_s``).  Profiles from the float32 tables of
-    :func:`sim.smear.profile_table`, or evaluated directly in float64 for
+    :func:`sim.profiles.profile_table`, or evaluated directly in float64 for
     paths of at most 4 sub-steps, as in the full frame
     (:func:`sim.smear.draw_paths`); the sums over the sub-steps are
     :func:`sim._window_kernels.draw_pairs`.

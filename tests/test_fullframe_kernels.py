@@ -207,29 +207,28 @@ def test_correlation_over_the_band_of_taps_is_opencvs(blur):
     np.testing.assert_allclose(c, ref, rtol=1e-5)
 
 
-def test_counted_and_binned_medians_are_numpys():
-    """The background's medians by counting (integer levels) and by bins (residuals)
-    against np.median (the mean of the two middle values for an even count), including
-    ties, medians outside the counted range (the quickselect fallback) and odd sizes."""
+def test_binned_medians_are_numpys():
+    """The background's medians by bins (integer levels one per bin from the smallest,
+    residuals by 1/4 about 0) against np.median (the mean of the two middle values for an
+    even count), including ties, medians outside the bins (the quickselect fallback) and
+    odd sizes."""
     rng = np.random.default_rng(8)
     cases = [rng.poisson(300, 16384), rng.poisson(300, 16385), np.full(1000, 7),
-             np.r_[rng.poisson(5, 500), np.full(600, 65535)],       # median among the top bin
+             np.r_[rng.poisson(5, 500), np.full(600, 65535)],       # median beyond the bins
              rng.integers(0, 3, 10), np.array([4.0]), np.array([3.0, 9.0])]
     def med(a):             # the mean of the two middle values exactly (float64)
         return float(np.median(np.asarray(a, np.float64)))
 
     for c in cases:
         a = np.asarray(c, np.float32)
-        got = coarse._median_counts(a, 1.0)
-        # NaN (the caller's fallback) only when the median lies beyond the counted bins
-        assert got == med(a) if med(a) - a.min() < 8192 else np.isnan(got)
-        h = np.abs(a - np.float32(med(a)))                          # multiples of 1/2
-        got = coarse._median_counts(h, 2.0)
-        assert got == med(h) if 2 * (med(h) - h.min()) < 8192 else np.isnan(got)
+        for exact in (True, False):                                 # read off, or selected
+            assert coarse._median_binned(a, float(a.min()), 1.0, exact) == med(a)
+            h = np.abs(a - np.float32(med(a)))                      # multiples of 1/2
+            assert coarse._median_binned(h, 0.0, 0.5, exact) == med(h)
     floats = [rng.normal(0, 10, 16384), rng.normal(0, 10, 16383), rng.standard_cauchy(5000),
               rng.normal(3000, 1, 100), rng.normal(0, 1e-3, 999), np.zeros(64)]
     for c in floats:
         a = np.asarray(c, np.float32)
-        for centre in (0.0, 1024.0):
-            assert coarse._median_binned(a, centre, 0.25) == med(a)
-            assert coarse._median_binned(np.abs(a), centre, 0.25) == med(np.abs(a))
+        for lo in (-1024.0, 0.0):
+            assert coarse._median_binned(a, lo, 0.25, False) == med(a)
+            assert coarse._median_binned(np.abs(a), lo, 0.25, False) == med(np.abs(a))

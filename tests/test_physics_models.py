@@ -32,6 +32,7 @@ from starsmear.extract.template import _to_grey, complex_template, static_templa
 from starsmear.sim.attitude import AngularMotion
 from starsmear.sim.detector import detector_chain
 from starsmear.sim.noise import DetectorEffects, pixel_variance
+from starsmear.sim.profiles import profiles
 from starsmear.sim.psf import (
     GaussianSpot,
     SpotModel,
@@ -44,7 +45,7 @@ from starsmear.sim.psf import (
 from starsmear.sim.render import render, star_signal
 from starsmear.sim.scene import Scene
 from starsmear.sim.sensor import Sensor
-from starsmear.sim.smear import accumulate, profiles
+from starsmear.sim.smear import accumulate
 from starsmear.sim.windows import render_windows, window_origins, window_signal
 
 GSP = galsim.GSParams(kvalue_accuracy=1e-12, xvalue_accuracy=1e-12, folding_threshold=1e-8,

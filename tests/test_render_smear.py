@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from starsmear.sim.attitude import AngularMotion
+from starsmear.sim.profiles import profiles
 from starsmear.sim.psf import pixel_gaussian
 from starsmear.sim.render import render
 from starsmear.sim.scene import Scene
 from starsmear.sim.sensor import Sensor
-from starsmear.sim.smear import NSIGMA, Paths, accumulate, draw_paths, profiles, sample_paths
+from starsmear.sim.smear import NSIGMA, Paths, accumulate, draw_paths, sample_paths
 
 SIGMA = Sensor().psf_sigma_px
 

@@ -10,10 +10,11 @@ from scipy.special import ndtr
 from starsmear.sim._window_kernels import _profiles
 from starsmear.sim.attitude import AngularMotion
 from starsmear.sim.noise import DetectorEffects
+from starsmear.sim.profiles import profile_table, profiles, table_reach_px
 from starsmear.sim.render import render
 from starsmear.sim.scene import Scene
 from starsmear.sim.sensor import Sensor
-from starsmear.sim.smear import NSIGMA, profile_table, profiles, table_reach_px
+from starsmear.sim.smear import NSIGMA
 from starsmear.sim.windows import NEGLIGIBLE_E, render_windows
 
 OFF = DetectorEffects.none()  # ideal + no background: the expected star electrons only

@@ -57,15 +57,11 @@ render_frames(job, workers=1, force_cluster=True, progress=False)
 _HALF = """
 import sys
 from dataclasses import asdict
-import numpy as np
 from ..dataset import FrameJob, default_chunk_frames, render_chunk
-from ...sim.scene import sequence_attitudes, sequence_times
 n, seed, out, first, stop = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], int(sys.argv[4]), int(sys.argv[5])
 job = FrameJob(ra_deg=80.0, dec_deg=30.0, rate_deg_s=(3.0, 0.0, 0.0), exposure_ms=50.0,
                interval_ms=50.0, frames=n, seed=seed, output=out)
-sensor = job.make_sensor()
-Cs = sequence_attitudes(np.radians(job.ra_deg), np.radians(job.dec_deg), np.radians(job.roll_deg),
-                        job.motion(sensor), sequence_times(n, job.interval_ms * 1e-3))
+Cs = job.attitudes(job.motion(job.make_sensor()))
 step = default_chunk_frames(n, 1)
 for a in range(first, stop, step):
     b = min(a + step, stop)
@@ -83,7 +79,7 @@ CONFIGS = (  # (label, workers, local cluster)
 def _run(frames: int, workers: int, cluster: bool, out: Path, seed: int) -> float:
     env = {**os.environ, **_ONE_THREAD}
     if workers == 2 and not cluster:  # no scheduler at all: what 2 cores give this work
-        code = _HALF.replace("from ...", "from starsmear.").replace("from ..", "from starsmear.experiments.")
+        code = _HALF.replace("from ..", "from starsmear.experiments.")
         halves = [(0, frames // 2), (frames // 2, frames)]
         t0 = time.perf_counter()
         procs = [subprocess.Popen([sys.executable, "-c", code, str(frames), str(seed), str(out),
