@@ -50,7 +50,8 @@ them on the whole frame:
    grid's maximum is a brighter neighbour's response rising to its border,
    the candidate's own star is the largest local maximum within 3 px of
    the middle.
-5. **Peeling (deblending)**: the star's response to the filter, tabulated
+5. **Peeling (deblending)**: the star's response to the filter (the trail's
+   autocorrelation in closed form, :func:`sim.psf.trail_autocorrelation_grid`), tabulated
    (cached per streak) at 1/8 px sub-pixel phases, is subtracted from the
    patch's response and the residual searched again, ``max_peel`` times; a
    residual maximum must be a local maximum and exceed ``snr_min`` plus
@@ -95,7 +96,7 @@ from scipy.spatial import cKDTree
 from scipy.special import erf
 
 from ..core.errors import StarsmearError
-from ..sim.psf import trail_density, trail_density_grid
+from ..sim.psf import trail_autocorrelation_grid, trail_density
 from . import _coarse_kernels as _coarse
 from . import _patch_kernels as _patch
 from .context import FrameContext
@@ -325,22 +326,21 @@ def _filters(bx: float, by: float, sigma_px: float):
     h = K // 2
     dx0, dy0 = np.meshgrid(*(2 * [np.arange(-h, h + 1, dtype=float)]))
     gnorm = math.sqrt(float(np.sum(trail_density(dx0, dy0, blur, sigma_px) ** 2)))
-    cg = np.arange(3 * K - 2, dtype=float) - (3 * K - 2) // 2
     ph = (np.arange(_PHASES) + 0.5) / _PHASES - 0.5
-    # the phases are symmetric (ph[P - 1 - i] = -ph[i]) and so are the streak and the
-    # kernel about their middles: the response at phase -ph is that at +ph turned by
-    # 180 degrees, so half the table (j P + i < P^2 / 2) is correlated, the rest mirrored
+    # the response to a star is the trail's autocorrelation (the kernel is the sampled
+    # trail), in closed form: the pixel sum and the integral differ by <= 4 exp(-pi^2 s^2)
+    # = 3.1e-4 of the peak at s = 0.98 px, ~90x less than the 2.7 % that the table's phase
+    # steps (a star up to 1/16 px from its phase) leave.  The phases and the response are
+    # symmetric (ph[P - 1 - i] = -ph[i]; phase -ph is +ph turned by 180 degrees): half the
+    # table (j P + i < P^2 / 2) is evaluated, the rest mirrored
     jj, ii = np.divmod(np.arange(_PHASES * _PHASES // 2), _PHASES)
-    # the phases' grids side by side (float32, unit norm) in one correlation (1.5-2.4x
-    # faster than one call each: OpenCV's DFT serves them all; the same to float32 rounding)
-    G = len(cg)
-    side = np.zeros((G, len(jj), G), np.float32)
-    trail_density_grid(cg, np.stack([ph[ii], ph[jj]], axis=1), blur, sigma_px, divide_by=gnorm,
-                       out=side.transpose(1, 0, 2))
-    resp = np.empty((_PHASES, _PHASES, 2 * K - 1, 2 * K - 1), np.float32)  # all written below
-    mt = cv2.matchTemplate(side.reshape(G, -1), k, cv2.TM_CCORR)
-    for n, (j, i) in enumerate(zip(jj, ii)):
-        resp[j, i] = mt[:, n * G:n * G + 2 * K - 1]
+    E = 2 * K - 1
+    resp = np.zeros((_PHASES, _PHASES, E, E), np.float32)
+    trail_autocorrelation_grid(np.arange(E, dtype=float) - (K - 1),
+                               np.stack([ph[ii], ph[jj]], axis=1), blur, sigma_px,
+                               divide_by=gnorm * gnorm,
+                               out=resp.reshape(_PHASES * _PHASES, E, E)[:len(jj)])
+    for j, i in zip(jj, ii):
         resp[_PHASES - 1 - j, _PHASES - 1 - i] = resp[j, i, ::-1, ::-1]
     for a in (k, resp):
         a.setflags(write=False)

@@ -64,7 +64,8 @@ from numba import njit
 from scipy.special import erf, ndtr
 
 __all__ = ["SpotModel", "GaussianSpot", "StraightTrail", "SampledTrail", "pixel_gaussian",
-           "pixel_gaussian_rows", "trail_density", "trail_density_grid", "gaussian_profile_1d",
+           "pixel_gaussian_rows", "trail_density", "trail_density_grid",
+           "trail_autocorrelation_grid", "gaussian_profile_1d",
            "encircled_energy_3x3", "STATIC_LENGTH_PX"]
 
 _SQRT2 = math.sqrt(2.0)
@@ -261,27 +262,99 @@ def trail_density_grid(grid_px: np.ndarray, shifts_px: np.ndarray, blur_px, sigm
     -------
     (S, G, G) array: ``out``, or a new float64 one
     """
-    g = np.ascontiguousarray(grid_px, dtype=float)
-    sh = np.ascontiguousarray(np.reshape(shifts_px, (-1, 2)), dtype=float)
-    if len(g) > 1 and not np.allclose(np.diff(g), g[1] - g[0], rtol=0, atol=1e-12 * len(g)):
-        raise ValueError("trail_density_grid needs an evenly spaced grid")
+    g, sh, out = _grid_args("trail_density_grid", grid_px, shifts_px, out)
     b = np.asarray(blur_px, dtype=float).reshape(2)
-    if out is None:
-        out = np.zeros((len(sh), len(g), len(g)))
-    elif out.shape != (len(sh), len(g), len(g)):
-        raise ValueError(f"trail_density_grid: out has shape {out.shape}, not "
-                         f"{(len(sh), len(g), len(g))}")
     _trail_grid(g, sh, float(b[0]), float(b[1]), float(sigma_px), TRAIL_CUTOFF_SIGMA,
-                STATIC_LENGTH_PX, float(divide_by), out)
+                STATIC_LENGTH_PX, float(divide_by), 0.0, (0.0, 0.0, 0.0), _NO_TABLE, _NO_TABLE,
+                out)
     return out
 
 
+def _grid_args(name, grid_px, shifts_px, out):
+    g = np.ascontiguousarray(grid_px, dtype=float)
+    sh = np.ascontiguousarray(np.reshape(shifts_px, (-1, 2)), dtype=float)
+    if len(g) > 1 and not np.allclose(np.diff(g), g[1] - g[0], rtol=0, atol=1e-12 * len(g)):
+        raise ValueError(f"{name} needs an evenly spaced grid")
+    if out is None:
+        out = np.zeros((len(sh), len(g), len(g)))
+    elif out.shape != (len(sh), len(g), len(g)):
+        raise ValueError(f"{name}: out has shape {out.shape}, not {(len(sh), len(g), len(g))}")
+    return g, sh, out
+
+
+def trail_autocorrelation_grid(grid_px: np.ndarray, shifts_px: np.ndarray, blur_px,
+                               sigma_px: float, *, divide_by: float = 1.0,
+                               out: np.ndarray | None = None) -> np.ndarray:
+    """The trail's autocorrelation C(w) = integral of T(x) T(x - w) d^2x, in closed form.
+
+    T is :func:`trail_density` (eq (4)).  The product of two unit Gaussians of sigma s
+    integrates to one of sigma s' = sqrt(2) s, and the difference of two uniform
+    positions along a streak of length L has the triangular density (L - |t|) / L^2, so
+
+        C(w) = exp(-p^2 / 2 s'^2) / (sqrt(2 pi) s')
+               * [R(a + L) - 2 R(a) + R(a - L)] / L^2,   R(t) = t Phi(t / s') + s' phi(t / s')
+
+    (a, p: w along and across the streak; a static spot: the Gaussian of sigma s' in
+    both).  This is the matched filter's response to a star (the detector's kernel is the
+    sampled trail): the pixel sum of T(n) T(n - w) differs from the integral by the
+    aliased terms of Poisson's summation formula, exp(-pi^2 s^2) each (7.7e-5 at
+    s = 0.98 px; tested).  Laid out as :func:`trail_density_grid`: ``out[n, r, c]`` =
+    C(grid[c] - shifts[n, 0], grid[r] - shifts[n, 1]) / ``divide_by``, 0 beyond
+    :data:`TRAIL_CUTOFF_SIGMA` s' across the streak or past its ends (|a| > L); compiled.
+    """
+    g, sh, out = _grid_args("trail_autocorrelation_grid", grid_px, shifts_px, out)
+    b = np.asarray(blur_px, dtype=float).reshape(2)
+    s2 = _SQRT2 * float(sigma_px)
+    L = float(np.hypot(b[0], b[1]))
+    streak = L >= STATIC_LENGTH_PX
+    # the two factors tabulated (exactly, in float64) every 1/64 px and read by linear
+    # interpolation: its error, h^2 / 8 max|f''| (f''/f <= 1/s2^2), is below 1.5e-5 of the
+    # peak for each factor, 3e-5 for the product: under half the aliasing above (tested)
+    h = 1.0 / 64
+    pmax = TRAIL_CUTOFF_SIGMA * s2
+    amax = (L if streak else 0.0) + pmax
+    ta = np.arange(-int(math.ceil(amax / h)) - 1, int(math.ceil(amax / h)) + 2) * h
+    tp = np.arange(-int(math.ceil(pmax / h)) - 1, int(math.ceil(pmax / h)) + 2) * h
+    across = np.exp(tp * tp / (-2 * s2 * s2)) / (_SQRT2PI * s2)
+    if streak:
+        def ramp(t):  # the ramp max(t, 0) blurred by the Gaussian of s2 (beyond +-cut s2
+            r = np.maximum(t, 0.0)  # it is the ramp itself, to < 1e-15 s2)
+            m = np.abs(t) < pmax
+            z = t[m] / s2
+            r[m] = t[m] * ndtr(z) + s2 * np.exp(-0.5 * z * z) / _SQRT2PI
+            return r
+        along = (ramp(ta + L) - 2 * ramp(ta) + ramp(ta - L)) / (L * L)
+    else:
+        along = np.exp(ta * ta / (-2 * s2 * s2)) / (_SQRT2PI * s2)
+    _trail_grid(g, sh, float(b[0]), float(b[1]), s2, TRAIL_CUTOFF_SIGMA, STATIC_LENGTH_PX,
+                float(divide_by), (L if streak else 0.0), (float(ta[0]), float(tp[0]), h),
+                along, across, out)
+    return out
+
+
+_NO_TABLE = np.zeros(0)
+
+
+@njit(inline="always")
+def _lerp(tab, t0, h, t):
+    """Linear interpolation of tab (sampled every h from t0) at t."""
+    f = (t - t0) / h
+    i = int(f)
+    f -= i
+    return tab[i] + (tab[i + 1] - tab[i]) * f
+
+
 @njit(cache=True, fastmath=False)
-def _trail_grid(g, sh, bx, by, s, cut, static, div, out):
+def _trail_grid(g, sh, bx, by, s, cut, static, div, half_auto, t0h, along_tab, across_tab,
+                out):
+    """The density of the trail on the grid, or (``along_tab`` not empty) the product of
+    the tabulated factors of its autocorrelation (sigma s, along the streak a triangle of
+    half-width ``half_auto``; ``t0h``: the tables' first offsets and step)."""
+    auto = along_tab.shape[0] > 0
     L = math.hypot(bx, by)
     small = L < static
     ux, uy = (1.0, 0.0) if small else (bx / L, by / L)
-    half = 0.0 if small else 0.5 * L
+    half = half_auto if auto else (0.0 if small else 0.5 * L)
     c = 2.0 * s * s
     k = math.sqrt(2.0) * s
     norm = 1.0 / (math.sqrt(2.0 * math.pi) * s)
@@ -315,6 +388,10 @@ def _trail_grid(g, sh, bx, by, s, cut, static, div, out):
                 a = dx * ux + dy * uy
                 p = dx * -uy + dy * ux
                 if abs(p) > pmax or abs(a) > amax:
+                    continue
+                if auto:
+                    out[m, r, q] = (_lerp(across_tab, t0h[1], t0h[2], p)
+                                    * _lerp(along_tab, t0h[0], t0h[2], a) / div)
                     continue
                 across = math.exp(p * p / -c) * norm
                 if small:

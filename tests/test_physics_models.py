@@ -39,6 +39,7 @@ from starsmear.sim.psf import (
     StraightTrail,
     pixel_gaussian,
     pixel_gaussian_rows,
+    trail_autocorrelation_grid,
     trail_density,
     trail_density_grid,
 )
@@ -190,6 +191,47 @@ def test_trail_density_grid_equals_quadrature(blur):
             assert abs(out[n, r, c] - q) < 1e-12 * ref.max()
     with pytest.raises(ValueError, match="evenly spaced"):
         trail_density_grid(np.array([0.0, 1.0, 3.0]), shifts, blur, s)
+
+
+@pytest.mark.parametrize("blur", [(0.0, 0.0), (0.3, -0.2)] + BLURS + [(-21.0, 18.0)])
+def test_trail_autocorrelation_grid(blur):
+    """The detector's response table (the trail's autocorrelation, closed form): against
+    the integral of T(x) T(x - w) as a Riemann sum every 1/4 px (its aliasing is
+    exp(-16 pi^2 s^2) ~ 1e-70: exact; tolerance 4e-5 of the peak, the interpolation's bound
+    3e-5), and against the pixel sum the matched filter computes (4 aliased terms of
+    exp(-pi^2 s^2) = 3.6e-5 each at s = 1.02: tolerance 2e-4 of the peak)."""
+    s = 1.02
+    b = np.asarray(blur, float)
+    L = float(np.hypot(*b))
+    grid = np.arange(-(12 + int(L)), 13 + int(L), dtype=float)
+    shifts = np.array([(0.0, 0.0), (0.4375, -0.0625), (-0.3125, 0.1875)])
+    out = trail_autocorrelation_grid(grid, shifts, blur, s, divide_by=2.0)
+    assert out.shape == (3, len(grid), len(grid))
+    reach = int(L / 2 + 9 * s) + 1
+
+    def lattice_sum(step, w):  # sum over x of T(x) T(x - w) step^2, x on a lattice
+        c = np.arange(-reach, reach + step / 2, step)
+        x, y = np.meshgrid(c, c)
+        t0 = trail_density(x, y, b, s)
+        return np.array([np.sum(t0 * trail_density(x - wx, y - wy, b, s)) * step * step
+                         for wx, wy in w])
+
+    rng = np.random.default_rng(5)
+    peak = 0.0
+    for n, (sx, sy) in enumerate(shifts):
+        r, c = rng.integers(0, len(grid), 30), rng.integers(0, len(grid), 30)
+        mid = len(grid) // 2  # and the points about the middle, where the peak is
+        r, c = np.r_[r, mid, mid + 1, mid, mid - 2], np.r_[c, mid, mid, mid + 3, mid - 1]
+        w = np.stack([grid[c] - sx, grid[r] - sy], axis=1)
+        exact = lattice_sum(0.25, w)
+        pixel = lattice_sum(1.0, w)
+        peak = max(peak, exact.max())
+        got = 2.0 * out[n, r, c]
+        assert np.abs(got - exact).max() < 4e-5 * exact.max()
+        assert np.abs(got - pixel).max() < 2e-4 * exact.max()
+    # the whole table integrates to the trail's squared norm (integral of C = 1)
+    assert 2.0 * out[0].sum() == pytest.approx(1.0, abs=2e-4)
+    assert peak > 0
 
 
 def pixel_trail_quadrature(cx, cy, blur, sigma, n) -> np.ndarray:
