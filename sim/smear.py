@@ -368,6 +368,13 @@ def _weighted_profiles(xval, xslope, yval, yslope, dx, dy, t_s, half_dt, exposur
             if rolling:
                 a_lo = t_s[k] - half_dt
                 a_hi = t_s[k] + half_dt
+                if a_lo >= t_row[ny - 1] - half_T and a_hi <= t_row[0] + half_T:
+                    # the sub-step lies within every row's window (t_row increases, and
+                    # rounding is monotonic): each row's _overlap is this one, bit for bit
+                    wc = _overlap(a_lo, a_hi, t_row[0], half_T, exposure_s)
+                    for r in range(ny):
+                        o[r] = o[r] * wc
+                    continue
                 for r in range(ny):
                     w[r] = _overlap(a_lo, a_hi, t_row[r], half_T, exposure_s)
                 for r in range(ny):
