@@ -102,8 +102,8 @@ class Identification:
 
 def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, *,
                       xy: np.ndarray | None = None, cov_px: np.ndarray | None = None,
-                      sensor: Sensor | None = None, along: np.ndarray | None = None
-                      ) -> tuple[np.ndarray, np.ndarray, float]:
+                      sensor: Sensor | None = None, along: np.ndarray | None = None,
+                      details: dict | None = None) -> tuple[np.ndarray, np.ndarray, float]:
     """Weighted attitude and its covariance from matched star vectors.
 
     Weighted Wahba (SVD) with w_i = 1 / sigma_i^2 and Shuster's covariance; with the
@@ -119,7 +119,8 @@ def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, 
     reduced chi^2 of the residuals when that exceeds 1.
 
     Returns the attitude (3, 3), its covariance (3, 3) rad^2 about the sensor axes, and
-    the rms angular residual (rad).
+    the rms angular residual (rad).  A ``details`` dict given with the pixel fit receives
+    the covariances in use (``R``, (n, 2, 2) px^2, rescaled) and the stars used (``use``).
     """
     w = 1.0 / np.square(sigma_rad)
     C = solve_wahba(body, ref, w)
@@ -147,6 +148,8 @@ def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, 
         chi2 = float(np.einsum("ni,nij,nj->", r, Rinv, r)) / max(1, 2 * int(use.sum()) - 3)
         P = np.linalg.inv(F)
         res = _cross_norm(body, ref @ C.T)
+        if details is not None:
+            details.update(R=R, use=use)
     else:
         F = np.eye(3) * w.sum() - (w[:, None] * body).T @ body     # sum w (I - b b^T)
         try:

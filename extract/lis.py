@@ -26,8 +26,9 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from ..sim.camera import unproject
+from ..sim.camera import project, unproject
 from ..sim.sensor import Sensor
 from .context import FrameContext
 from .fullframe import FullFrameConfig, detect_streaks
@@ -170,10 +171,14 @@ def _rolling_shutter(ident, det, sig, cov, along, sensor: Sensor, sf: StreakFiel
 
     With a rolling shutter row y is exposed (y - cy) t_row later than the principal
     point's row (the renderer's convention), so a star there is displaced by
-    J(p) omega (y - cy) t_row (:func:`extract.streakfield.streak_jacobian`, unit time).
-    The image gives omega only up to sign; the sign whose de-skewed stars fit the
-    catalog with the smaller residual (weighted SVD) is kept, then fitted in full
-    (:func:`extract.identify.weighted_attitude` with the centroids' covariances).
+    J(p) omega (y - cy) t_row (:func:`extract.streakfield.streak_jacobian`, unit time):
+    along its own streak.  The image gives omega only up to sign, and the two signs'
+    de-skews differ by a shear along the streaks, where the centroids are least certain.
+    Both are fitted in full (:func:`extract.identify.weighted_attitude` with the
+    centroids' covariances) and compared by their chi^2 under the same covariances (those
+    of the fit whose weighted SVD fits better, rescaled along and across the streaks by
+    its residuals, over the stars both fits use): the smaller is reported, with the
+    covariance of the two-hypothesis posterior about it (:func:`_sign_posterior`).
     """
     import dataclasses
 
@@ -190,20 +195,46 @@ def _rolling_shutter(ident, det, sig, cov, along, sensor: Sensor, sf: StreakFiel
     else:
         ref = db.unit_vectors(ident.ids)
     pix = 1.0 / sensor.focal_length_px
-    # the sign whose de-skewed stars fit the catalog better (weighted SVD: the residuals of
-    # a wrong sign grow with the row, twice the skew), then the one full fit
-    best = None
+    fits = []
     for sgn in (1.0, -1.0):
         xy = np.stack([x, y], axis=1) - sgn * shift
         b = unproject(sensor, xy[:, 0], xy[:, 1])
-        _, _, rms = weighted_attitude(b, ref, sig[k] * pix)
-        if best is None or rms < best[2]:
-            best = (xy, b, rms)
-    xy, b, _ = best
-    C, P, rms = weighted_attitude(b, ref, sig[k] * pix, xy=xy, cov_px=cov[k], sensor=sensor,
-                                  along=None if along is None else along[k])
+        _, _, rms_svd = weighted_attitude(b, ref, sig[k] * pix)
+        fit: dict = {}
+        C, P, rms = weighted_attitude(b, ref, sig[k] * pix, xy=xy, cov_px=cov[k], sensor=sensor,
+                                      along=None if along is None else along[k], details=fit)
+        fits.append((rms_svd, C, P, rms, xy, fit.get("R", cov[k]),
+                     fit.get("use", np.ones(len(k), bool))))
+    R = min(fits, key=lambda f: f[0])[5]
+    use = fits[0][6] & fits[1][6]
+    chi = [_chi2_px(f[1], ref, f[4], R, use, sensor) for f in fits]
+    best = int(chi[1] < chi[0])
+    _, C, P, rms, *_ = fits[best]
+    P = _sign_posterior(chi[best], chi[1 - best], 2 * int(use.sum()) - 3, C, P,
+                        fits[1 - best][1], fits[1 - best][2])
     return dataclasses.replace(ident, attitude=C, cov_rad2=P,
                                residual_arcsec=math.degrees(rms) * 3600.0)
+
+
+def _chi2_px(C, ref, xy, cov, use, sensor: Sensor) -> float:
+    """sum of r^T cov^-1 r over the stars ``use``, r the pixel residuals of attitude C."""
+    px, py = project(sensor, ref[use] @ C.T)
+    r = xy[use] - np.stack([px, py], axis=1)
+    return float(np.einsum("ni,nij,nj->", r, np.linalg.inv(cov[use]), r))
+
+
+def _sign_posterior(chi_best: float, chi_other: float, dof: int, C, P, C_o, P_o) -> np.ndarray:
+    """The covariance about the better hypothesis C of the two-hypothesis posterior.
+
+    Equal priors; the likelihood ratio exp(-(chi_other - chi_best) / 2 s), s the better
+    fit's reduced chi^2 when above 1 (covariances too small by s make the differences s
+    times too large).  The other hypothesis, with probability p, is off by the rotation d
+    (C_o C^T as a rotation vector, sensor axes): (1 - p) P + p (P_o + d d^T).
+    """
+    s = max(1.0, chi_best / max(1, dof))
+    p = 1.0 / (1.0 + math.exp(min(700.0, 0.5 * (chi_other - chi_best) / s)))
+    d = Rotation.from_matrix(C_o @ C.T).as_rotvec()
+    return (1.0 - p) * P + p * (P_o + np.outer(d, d))
 
 
 def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,

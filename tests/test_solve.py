@@ -210,3 +210,50 @@ def test_solve_image_refuses_what_is_not_an_image(db, shape):
     assertion for < 2 x 2); the CLI's loader refuses them before (tests/test_solve_cli.py)."""
     with pytest.raises(StarsmearError, match="at least 8 x 8 px"):
         solve_image(np.zeros(shape, np.uint16), SENSOR, exposure_s=0.05, db=db)
+
+
+def test_sign_posterior_is_the_two_hypothesis_mixture():
+    """The rolling shutter's sign: a clear chi^2 difference leaves the better fit's
+    covariance; equal chi^2 give the mixture's second moment about it, (P + P_o + d d^T) / 2
+    with d the rotation between the two; the variance factor s divides the difference."""
+    from scipy.spatial.transform import Rotation
+
+    from starsmear.extract.lis import _sign_posterior
+
+    C = Rotation.from_rotvec([0.1, -0.2, 0.3]).as_matrix()
+    d = np.array([1e-5, -2e-5, 4e-4])
+    C_o = Rotation.from_rotvec(d).as_matrix() @ C
+    P, P_o = np.diag([1e-10, 1e-10, 4e-8]), np.diag([2e-10, 1e-10, 5e-8])
+    np.testing.assert_allclose(_sign_posterior(100.0, 400.0, 100, C, P, C_o, P_o), P,
+                               rtol=1e-12, atol=1e-60)   # p = exp(-150)
+    mix = _sign_posterior(100.0, 100.0, 100, C, P, C_o, P_o)
+    np.testing.assert_allclose(mix, (P + P_o + np.outer(d, d)) / 2, rtol=1e-9)
+    # chi^2 differences of 2 ln 3 give p = 1/4; with a variance factor of 2, twice that
+    p = 0.25
+    want = (1 - p) * P + p * (P_o + np.outer(d, d))
+    np.testing.assert_allclose(_sign_posterior(100.0, 100.0 + 2 * math.log(3), 100, C, P, C_o,
+                                               P_o), want, rtol=1e-9)
+    np.testing.assert_allclose(_sign_posterior(200.0, 200.0 + 4 * math.log(3), 100, C, P, C_o,
+                                               P_o), want, rtol=1e-9)
+
+
+@pytest.mark.parametrize("index", [309, 575])
+def test_rolling_shutter_sign_of_a_hard_frame(hipparcos, db, index):
+    """Two of the bench's 10 deg/s frames (seed 0) where the weighted SVD's residual chose
+    the wrong sign for the rolling shutter's de-skew (rms 1.9 % apart; roll errors of 97"
+    and 189", 4 and 10 sigma): compared under the same covariances, the true sign wins and
+    the attitude is within 3 sigma (its roll within 40")."""
+    from starsmear.experiments.bench._common import frame_data
+    from starsmear.experiments.bench.lis import random_pointing
+
+    rng = np.random.default_rng([0, 4, index])
+    (ra, dec, roll), w = random_pointing(rng, 10.0)
+    sc = Scene.from_pointing(ra, dec, roll, sensor=SENSOR, exposure_s=T,
+                             motion=AngularMotion.constant(w), catalog=hipparcos)
+    fr = RenderFrame().run(frame_data(SENSOR, sc, rng)).frame
+    idt = solve_image(fr.pixels, SENSOR, exposure_s=T, db=db).ident
+    assert idt.solved
+    cb, rl = attitude_error_arcsec(idt.attitude, fr.attitude_mid)
+    sig = np.degrees(np.sqrt(np.diag(idt.cov_rad2))) * 3600
+    assert cb <= 3 * math.hypot(sig[0], sig[1]) and rl <= 3 * sig[2]
+    assert rl < 40.0, rl
