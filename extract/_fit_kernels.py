@@ -7,7 +7,10 @@
   (:func:`extract.streakfield.estimate_streak_field`);
 * :func:`along_correlation`: the stars' profiles along their own streaks and their
   correlation with the streak's along-track factor
-  (:func:`extract.streakfield.refine_along`).
+  (:func:`extract.streakfield.refine_along`);
+* :func:`rotation_jacobian`: the central differences of the projection of
+  :func:`extract.streakfield.streak_jacobian` (the same operations as its numpy form,
+  and so the same bits).
 
 Each was a few dozen numpy calls on arrays of a few dozen stars per step, where
 the calls' overhead, not the arithmetic, was the cost.  The arithmetic is the
@@ -23,9 +26,9 @@ import numpy as np
 from numba import njit
 
 from ..sim.attitude import rotated_row_major
-from ..sim.camera import rotated_pixels
+from ..sim.camera import pixel, rotated_pixels
 
-__all__ = ["gauss_newton_attitude", "streak_irls", "along_correlation"]
+__all__ = ["gauss_newton_attitude", "streak_irls", "along_correlation", "rotation_jacobian"]
 
 
 @njit(cache=True, fastmath=False, error_model="numpy", inline="always")
@@ -239,3 +242,27 @@ def along_correlation(img, x, y, u, bkg, half_len, s, t, c, wc, taus):
                 acc += A[j + nk - 1 - m] * P[j]
             out[i, m] = acc
     return out
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def rotation_jacobian(s, d, cam, exposure_s, J):
+    """J[i] (2, 3) = (pixel(s_i + ds_k) - pixel(s_i - ds_k)) / (2 d) T, ds_k = -(d e_k) x s_i.
+
+    ``s`` (n, 3) unit directions in the sensor frame; ds_0 = (0, d s2, -(d s1)),
+    ds_1 = (-(d s2), 0, d s0), ds_2 = (d s1, -(d s0), 0), written out as np.cross would
+    give them; :func:`sim.camera.pixel` projects.
+    """
+    for i in range(s.shape[0]):
+        s0, s1, s2 = s[i, 0], s[i, 1], s[i, 2]
+        a0, a1, a2 = d * s0, d * s1, d * s2
+        for k in range(3):
+            if k == 0:
+                e0, e1, e2 = 0.0, a2, -a1
+            elif k == 1:
+                e0, e1, e2 = -a2, 0.0, a0
+            else:
+                e0, e1, e2 = a1, -a0, 0.0
+            xp, yp = pixel(s0 + e0, s1 + e1, s2 + e2, cam)
+            xm, ym = pixel(s0 - e0, s1 - e1, s2 - e2, cam)
+            J[i, 0, k] = (xp - xm) / (2 * d) * exposure_s
+            J[i, 1, k] = (yp - ym) / (2 * d) * exposure_s

@@ -41,7 +41,7 @@ import cv2
 import numpy as np
 from numba import njit
 
-from ..sim.camera import project, unproject
+from ..sim.camera import unproject
 from ..sim.sensor import Sensor
 from . import _coarse_kernels as _coarse
 from .fullframe import _background
@@ -200,19 +200,15 @@ def streak_jacobian(sensor: Sensor, x, y, exposure_s: float) -> np.ndarray:
     the projection at +-1e-6 rad per axis (tests/test_solve.py checks it against
     ``streak_vectors_px``).
     """
+    from ..sim.camera import camera_constants
+    from ._fit_kernels import rotation_jacobian
+
     s = unproject(sensor, np.atleast_1d(x), np.atleast_1d(y))
-    d = 1e-6
-    # ds_k = -(d e_k) x s for the three axes, written out (the same numbers as np.cross),
-    # and the twelve displaced directions projected in one call
-    s0, s1, s2 = s[:, 0], s[:, 1], s[:, 2]
-    z = np.zeros_like(s0)
-    ds = np.stack([np.stack([z, d * s2, -(d * s1)], axis=1),
-                   np.stack([-(d * s2), z, d * s0], axis=1),
-                   np.stack([d * s1, -(d * s0), z], axis=1)])          # (3, n, 3)
-    xp, yp = project(sensor, np.concatenate([s[None] + ds, s[None] - ds]))
     J = np.empty((len(s), 2, 3))
-    J[:, 0, :] = ((xp[:3] - xp[3:]) / (2 * d) * exposure_s).T
-    J[:, 1, :] = ((yp[:3] - yp[3:]) / (2 * d) * exposure_s).T
+    # ds_k = -(d e_k) x s for the three axes, d = 1e-6 rad, and the six displaced
+    # directions of each star projected (compiled: extract._fit_kernels.rotation_jacobian)
+    rotation_jacobian(np.ascontiguousarray(s.reshape(-1, 3), dtype=float), 1e-6,
+                      camera_constants(sensor), float(exposure_s), J)
     return J
 
 

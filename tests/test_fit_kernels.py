@@ -218,3 +218,25 @@ def test_along_correlation_against_scipy_and_trail_density(dtype):
         factor = 2 * Ls[i] * np.sqrt(2 * np.pi) * s          # the left-out positive factor
         np.testing.assert_allclose(got[i], ref * factor, rtol=1e-9,
                                    atol=1e-9 * np.abs(ref * factor).max())
+
+
+@pytest.mark.parametrize("distorted", [False, True])
+def test_streak_jacobian_is_the_numpy_central_difference(distorted):
+    """The compiled Jacobian (extract._fit_kernels.rotation_jacobian) against the numpy
+    form it replaced, written here: ds_k = -(d e_k) x s (np.cross), the twelve displaced
+    directions projected by sim.camera.project; the same operations, so the same bits."""
+    import dataclasses
+
+    sensor = Sensor()
+    if distorted:
+        sensor = dataclasses.replace(sensor, k1=-0.05, k2=0.01, p1=1e-4, p2=-2e-4)
+    rng = np.random.default_rng(3)
+    x, y = rng.uniform(-10, 1034, 300), rng.uniform(-10, 1034, 300)
+    s = unproject(sensor, x, y)
+    d = 1e-6
+    ds = np.stack([-np.cross(d * np.eye(3)[k], s) for k in range(3)])   # (3, n, 3)
+    xp, yp = project(sensor, np.concatenate([s[None] + ds, s[None] - ds]))
+    ref = np.stack([((xp[:3] - xp[3:]) / (2 * d) * 0.05).T,
+                    ((yp[:3] - yp[3:]) / (2 * d) * 0.05).T], axis=1)
+    got = streak_jacobian(sensor, x, y, 0.05)
+    np.testing.assert_array_equal(got, ref)
