@@ -97,6 +97,7 @@ def test_resume_after_sigkill_matches_uninterrupted(tmp_path, workers):
     assert not list(parts.glob(".*.tmp"))  # no half-written part survives
 
 
+@pytest.mark.slow   # starts local Dask clusters (5-8 s)
 def test_local_workers_are_forked_warm(tmp_path):
     """The forkserver behind the local workers has imported and run the extractors, with
     one BLAS/OpenMP thread and one malloc arena, and leaves this process's environment as
@@ -127,6 +128,7 @@ def test_local_workers_are_forked_warm(tmp_path):
     assert r.stdout.split() == ["True", "1", "1", "True", "4", "-", "False"]
 
 
+@pytest.mark.slow   # starts local Dask clusters (5-8 s)
 def test_render_workers_warm_only_the_renderer():
     """render --frames forks its workers from a forkserver warmed with the renderer alone
     (start_warm_forkserver(warm="render")): the renderer and the FITS writer are loaded,
