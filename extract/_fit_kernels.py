@@ -1,13 +1,16 @@
-"""Compiled (numba) kernels of the small fits of lost in space.
+"""Compiled (numba) kernels of lost in space: its small fits, and the despiking of its frame.
 
 * :func:`gauss_newton_attitude`: the Gauss-Newton steps of
   :func:`extract.identify.weighted_attitude` on the pixel residuals, with the
   along/across rescaling of streak centroids and the 4-sigma outlier cut;
 * :func:`streak_irls`: the IRLS of the streak field
-  (:func:`extract.streakfield.estimate_streak_field`);
+  (:func:`extract.streakfield.estimate_streak_field`), and :func:`pair_consensus`, its
+  consensus start from pairs of blobs;
 * :func:`along_correlation`: the stars' profiles along their own streaks and their
   correlation with the streak's along-track factor
   (:func:`extract.streakfield.refine_along`);
+* :func:`find_spikes`: the single-pixel spikes (hot pixels) of
+  :func:`extract.lis.despiked`;
 * :func:`rotation_jacobian`: the central differences of the projection of
   :func:`extract.streakfield.streak_jacobian` (the same operations as its numpy form,
   and so the same bits).
@@ -28,7 +31,8 @@ from numba import njit
 from ..sim.attitude import rotated_row_major
 from ..sim.camera import pixel, rotated_pixels
 
-__all__ = ["gauss_newton_attitude", "streak_irls", "along_correlation", "rotation_jacobian"]
+__all__ = ["gauss_newton_attitude", "streak_irls", "pair_consensus", "along_correlation",
+           "find_spikes", "rotation_jacobian"]
 
 
 @njit(cache=True, fastmath=False, error_model="numpy", inline="always")
@@ -132,18 +136,19 @@ def gauss_newton_attitude(ref, C0, xy, R0, J, along, cam, iters):
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def streak_irls(J, m, wt, w0, outlier_px, iters):
+def streak_irls(J, m, wt, w0, keep0, outlier_px, iters):
     """IRLS of m_i = +-J_i omega from ``w0`` (see :func:`extract.streakfield._fit`).
 
     Each step: the sign of each blob from the prediction, its residual, the kept blobs
-    (residual <= max(outlier_px, 2.5 median of the kept ones' residuals, 1 px); all if
-    fewer than 3), the weighted normal equations of the kept ones solved; it stops when
+    (residual <= max(outlier_px, 2.5 median of the residuals of those kept before, 1 px:
+    at first of ``keep0``); all if fewer than 3), the weighted normal equations of the kept
+    ones solved; it stops when
     omega moves by < 1e-7.  Returns omega, the kept mask and the weighted cost
     sum wt min(r, outlier_px)^2 / sum wt (r the residual of the better sign).
     """
     n = m.shape[0]
     w = w0.copy()
-    keep = np.ones(n, np.bool_)
+    keep = keep0.copy()
     r = np.empty(n)
     y = np.empty((n, 2))
     for _ in range(iters):
@@ -188,6 +193,140 @@ def streak_irls(J, m, wt, w0, outlier_px, iters):
         cost += wt[i] * e * e
         sw += wt[i]
     return w, keep, cost / sw
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def pair_consensus(J, m, wt, outlier_px, top):
+    """The consensus start of :func:`extract.streakfield._pair_start`: for every pair of
+    the ``top`` first blobs and both relative signs, the least-squares rate of the pair
+    (the 3 x 3 normal equations of its 4 equations, by the adjugate; pairs whose
+    determinant is below 1e-12 trace^3 are skipped), and the truncated cost of
+    :func:`streak_irls` of every blob under it.  Returns the rate of the lowest cost (the
+    first of equal ones), that cost, and whether any pair was solvable."""
+    n = m.shape[0]
+    k = min(n, top)
+    sw = 0.0
+    for q in range(n):
+        sw += wt[q]
+    best = np.inf
+    wbest = np.zeros(3)
+    found = False
+    F = np.empty((3, 3))
+    g = np.empty(3)
+    w = np.empty(3)
+    for i in range(k):
+        for j in range(i + 1, k):
+            for sg in (1.0, -1.0):
+                for a in range(3):
+                    g[a] = (J[i, 0, a] * m[i, 0] + J[i, 1, a] * m[i, 1]
+                            + sg * (J[j, 0, a] * m[j, 0] + J[j, 1, a] * m[j, 1]))
+                    for b in range(3):
+                        F[a, b] = (J[i, 0, a] * J[i, 0, b] + J[i, 1, a] * J[i, 1, b]
+                                   + J[j, 0, a] * J[j, 0, b] + J[j, 1, a] * J[j, 1, b])
+                c00 = F[1, 1] * F[2, 2] - F[1, 2] * F[2, 1]
+                c01 = F[1, 2] * F[2, 0] - F[1, 0] * F[2, 2]
+                c02 = F[1, 0] * F[2, 1] - F[1, 1] * F[2, 0]
+                det = F[0, 0] * c00 + F[0, 1] * c01 + F[0, 2] * c02
+                tr = F[0, 0] + F[1, 1] + F[2, 2]
+                if not abs(det) > 1e-12 * tr * tr * tr:
+                    continue
+                c11 = F[0, 0] * F[2, 2] - F[0, 2] * F[2, 0]
+                c12 = F[0, 1] * F[2, 0] - F[0, 0] * F[2, 1]
+                c22 = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
+                c10 = F[0, 2] * F[2, 1] - F[0, 1] * F[2, 2]
+                c20 = F[0, 1] * F[1, 2] - F[0, 2] * F[1, 1]
+                c21 = F[0, 2] * F[1, 0] - F[0, 0] * F[1, 2]
+                w[0] = (c00 * g[0] + c10 * g[1] + c20 * g[2]) / det
+                w[1] = (c01 * g[0] + c11 * g[1] + c21 * g[2]) / det
+                w[2] = (c02 * g[0] + c12 * g[1] + c22 * g[2]) / det
+                cost = 0.0
+                limit = best * sw
+                for q in range(n):
+                    p0 = J[q, 0, 0] * w[0] + J[q, 0, 1] * w[1] + J[q, 0, 2] * w[2]
+                    p1 = J[q, 1, 0] * w[0] + J[q, 1, 1] * w[1] + J[q, 1, 2] * w[2]
+                    e = min(math.hypot(m[q, 0] - p0, m[q, 1] - p1),
+                            math.hypot(m[q, 0] + p0, m[q, 1] + p1), outlier_px)
+                    cost += wt[q] * e * e
+                    if cost >= limit:      # no lower than the best: stop early
+                        break
+                if cost < limit:
+                    best = cost / sw
+                    wbest[:] = w
+                    found = True
+    return wbest, best, found
+
+
+@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _spike_at(img, y, x, level, excess_min, frac):
+    """(is (y, x) a spike, its brightest neighbour) for :func:`find_spikes` (any pixel)."""
+    H, W = img.shape
+    p = float(img[y, x])
+    m = -np.inf
+    for yy in range(max(0, y - 1), min(H, y + 2)):
+        for xx in range(max(0, x - 1), min(W, x + 2)):
+            if yy != y or xx != x:
+                v = float(img[yy, xx])
+                m = v if v > m else m
+    e = p - m
+    return e > excess_min and e > frac * (p - level), m
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def find_spikes(img, level, excess_min, frac, screen, ys, xs, vals):
+    """The pixels of ``img`` (H, W) more than ``excess_min`` above the brightest of their
+    (up to) 8 neighbours and by more than ``frac`` of their own height over ``level``:
+    their rows, columns and that brightest neighbour into ``ys``, ``xs``, ``vals`` (the
+    first ``len(ys)`` found, in row order).  Returns how many there are (all of them,
+    also beyond ``len(ys)``).  A row none of whose pixels exceeds ``screen`` (of the
+    image's type, at most ``level + excess_min``) has none; each other interior row is
+    tested as a whole, without branches (passes the compiler vectorises), and only rows
+    with a spike, and the frame's border, are examined pixel by pixel."""
+    H, W = img.shape
+    cap = ys.shape[0]
+    n = 0
+    lev = np.float32(level)
+    emin = np.float32(excess_min)
+    fr = np.float32(frac)
+    for y in range(H):
+        above = 0
+        row = img[y]
+        for x in range(W):
+            above += row[x] > screen
+        if above == 0:
+            continue
+        hit = 1
+        if 0 < y < H - 1 and W > 2:
+            r0, r1, r2 = img[y - 1], img[y], img[y + 1]
+            hit = 0
+            for x in range(1, W - 1):
+                m = r0[x - 1]
+                m = r0[x] if r0[x] > m else m
+                m = r0[x + 1] if r0[x + 1] > m else m
+                m = r1[x - 1] if r1[x - 1] > m else m
+                m = r1[x + 1] if r1[x + 1] > m else m
+                m = r2[x - 1] if r2[x - 1] > m else m
+                m = r2[x] if r2[x] > m else m
+                m = r2[x + 1] if r2[x + 1] > m else m
+                p = np.float32(r1[x])
+                e = p - np.float32(m)
+                hit += (e > emin) & (e > fr * (p - lev))
+            if hit == 0:                      # the row's two end pixels remain
+                for x in (0, W - 1):
+                    if row[x] > screen:
+                        ok, m = _spike_at(img, y, x, level, excess_min, frac)
+                        if ok:
+                            if n < cap:
+                                ys[n], xs[n], vals[n] = y, x, m
+                            n += 1
+                continue
+        for x in range(W):
+            if row[x] > screen:
+                ok, m = _spike_at(img, y, x, level, excess_min, frac)
+                if ok:
+                    if n < cap:
+                        ys[n], xs[n], vals[n] = y, x, m
+                    n += 1
+    return n
 
 
 @njit(cache=True, fastmath=False, error_model="numpy", inline="always")

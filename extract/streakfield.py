@@ -22,7 +22,10 @@ least squares: a streak's sign is not seen in a symmetric spot, so each
 blob's measured axis m_i = L_i n_i is given the sign of J_i omega of the
 current estimate, and the fit is started from a cross-boresight estimate
 (the mean axis tensor of the blobs) and from pure boresight rotations of
-either sense, the best kept.  Blobs that disagree by more than
+either sense, the best kept; then from the rate of the pair of bright blobs
+that the most blobs agree with (RANSAC over every pair of the 12 first),
+which replaces it when its cost is clearly lower (false blobs can outnumber
+the stars and pull the other starts off).  Blobs that disagree by more than
 ``outlier_px`` (blends, cosmic rays, frame edges) are dropped.  The image
 fixes omega only up to its sign (omega and -omega draw the same lines): the
 returned rate has its largest component positive.
@@ -213,18 +216,47 @@ def streak_jacobian(sensor: Sensor, x, y, exposure_s: float) -> np.ndarray:
 
 
 def _fit(J: np.ndarray, m: np.ndarray, wt: np.ndarray, w0: np.ndarray, outlier_px: float,
-         iters: int = 6) -> tuple[np.ndarray, np.ndarray, float]:
+         iters: int = 6, keep0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, float]:
     """IRLS of m_i = +-J_i omega from ``w0``; returns omega, kept mask, weighted cost.
 
     Each step solves the weighted normal equations (3 x 3) of the kept blobs (compiled:
-    :func:`extract._fit_kernels.streak_irls`)."""
+    :func:`extract._fit_kernels.streak_irls`); the first step's outlier scale is that of
+    the blobs ``keep0`` (default: all)."""
     from ._fit_kernels import streak_irls
 
+    keep0 = np.ones(len(m), np.bool_) if keep0 is None else np.asarray(keep0, np.bool_)
     w, keep, cost = streak_irls(np.ascontiguousarray(J, dtype=float),
                                 np.ascontiguousarray(m, dtype=float),
                                 np.ascontiguousarray(wt, dtype=float),
-                                np.asarray(w0, dtype=float), float(outlier_px), iters)
+                                np.asarray(w0, dtype=float), keep0, float(outlier_px), iters)
     return w, keep, float(cost)
+
+
+#: the pair start's cost must be below this fraction of the other starts' best to replace it
+#: (on the bench's hostile frames, 200 per rate: at 0 deg/s it was 0.93-1.0 of theirs where
+#: it was lower, none of those fields better for it; at 10 deg/s, where their fit had
+#: collapsed onto the false blobs, 0.49-0.59)
+PAIR_MARGIN = 0.8
+
+
+def _pair_start(J: np.ndarray, m: np.ndarray, wt: np.ndarray, outlier_px: float,
+                top: int = 12) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The rate, of those that fit two of the ``top`` first blobs in the least-squares sense
+    (4 equations, 3 unknowns, both relative signs), that the blobs agree with best (the
+    lowest truncated cost of the IRLS), and the blobs within ``outlier_px`` of it: a
+    consensus start (RANSAC over every pair; compiled:
+    :func:`extract._fit_kernels.pair_consensus`); [] if there is none."""
+    from ._fit_kernels import pair_consensus
+
+    J = np.ascontiguousarray(J, dtype=float)
+    m = np.ascontiguousarray(m, dtype=float)
+    w, _, found = pair_consensus(J, m, np.ascontiguousarray(wt, dtype=float),
+                                 float(outlier_px), int(top))
+    if not found:
+        return []
+    p = J @ w
+    e = np.minimum(np.linalg.norm(m - p, axis=1), np.linalg.norm(m + p, axis=1))
+    return [(w, e <= outlier_px)]
 
 
 def estimate_streak_field(image: np.ndarray, sensor: Sensor, exposure_s: float, *,
@@ -289,6 +321,15 @@ def estimate_streak_field(image: np.ndarray, sensor: Sensor, exposure_s: float, 
     for w0 in starts:
         w, keep, cost = _fit(J, m, wt, w0, outlier_px)
         if best is None or cost < best[2]:
+            best = (w, keep, cost)
+    # false blobs (cosmic-ray tracks, hot pixels) can outnumber the stars, and then the
+    # starts above, and an IRLS scaled by all the blobs, are pulled off: the best rate of a
+    # pair of bright blobs, its IRLS scaled by the blobs that agree with it, replaces
+    # theirs when its cost is clearly lower (by PAIR_MARGIN; where the two are close, as
+    # for the random moments of round spots, the answer stays that of the starts above)
+    for w0, keep0 in _pair_start(J, m, wt, outlier_px):
+        w, keep, cost = _fit(J, m, wt, w0, outlier_px, keep0=keep0)
+        if cost < PAIR_MARGIN * best[2]:
             best = (w, keep, cost)
     w, keep, _ = best
     pred = np.einsum("nij,j->ni", J, w)

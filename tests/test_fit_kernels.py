@@ -12,10 +12,15 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from starsmear.extract._fit_kernels import gauss_newton_attitude, streak_irls
+from starsmear.extract._fit_kernels import gauss_newton_attitude, pair_consensus, streak_irls
 from starsmear.extract.fullframe import _background
 from starsmear.extract.lis import _dithered_if_quantised, dither_if_quantised
-from starsmear.extract.streakfield import _label_max, streak_jacobian
+from starsmear.extract.streakfield import (
+    Blobs,
+    _label_max,
+    estimate_streak_field,
+    streak_jacobian,
+)
 from starsmear.sim.camera import camera_constants, project, unproject
 from starsmear.sim.sensor import Sensor
 
@@ -106,9 +111,9 @@ def test_gauss_newton_converges_to_the_truth_without_noise():
     assert angle < 1e-12
 
 
-def _irls_reference(J, m, wt, w0, outlier_px, iters=6):
+def _irls_reference(J, m, wt, w0, outlier_px, iters=6, keep0=None):
     w = w0.copy()
-    keep = np.ones(len(m), bool)
+    keep = np.ones(len(m), bool) if keep0 is None else keep0.copy()
     JtJ = np.einsum("n,nki,nkj->nij", wt, J, J)
     Jt = J.transpose(0, 2, 1) * wt[:, None, None]
     for _ in range(iters):
@@ -144,12 +149,90 @@ def test_streak_irls_matches_numpy_reference(seed):
     m *= np.where(rng.uniform(size=n) < 0.5, -1.0, 1.0)[:, None]    # moments give no sign
     m[:4] = rng.normal(size=(4, 2)) * 15.0                          # cosmic rays, blends
     wt = np.clip(rng.uniform(5, 30, n), 0, 15) ** 2
-    for w0 in (np.zeros(3) + 1e-3, omega * 0.7, -omega):
-        wk, kk, ck = streak_irls(J, m, wt, w0, 3.0, 6)
-        wr, kr, cr = _irls_reference(J, m, wt, w0, 3.0)
+    every, some = np.ones(n, bool), rng.uniform(size=n) < 0.3
+    for w0, keep0 in ((np.zeros(3) + 1e-3, every), (omega * 0.7, every), (-omega, every),
+                      (omega * 0.7, some)):
+        wk, kk, ck = streak_irls(J, m, wt, w0, keep0, 3.0, 6)
+        wr, kr, cr = _irls_reference(J, m, wt, w0, 3.0, keep0=keep0)
         np.testing.assert_allclose(wk, wr, rtol=1e-10, atol=1e-14)
         np.testing.assert_array_equal(kk, kr)
         assert ck == pytest.approx(cr, rel=1e-10)
+
+
+def _pair_reference(J, m, wt, outlier_px, top):
+    """Every pair's least-squares rate (numpy's solver) and its truncated cost; the best."""
+    n = min(len(m), top)
+    i, j = np.triu_indices(n, 1)
+    i, j, sgn = np.repeat(i, 2), np.repeat(j, 2), np.tile([1.0, -1.0], len(i))
+    A = np.concatenate([J[i], J[j] * 1.0], axis=1)                     # (h, 4, 3)
+    y = np.concatenate([m[i], m[j] * sgn[:, None]], axis=1)            # (h, 4)
+    w = np.stack([np.linalg.lstsq(a, b, rcond=None)[0] for a, b in zip(A, y)])
+    p = np.einsum("nij,hj->hni", J, w)
+    e = np.minimum(np.linalg.norm(m - p, axis=2), np.linalg.norm(m + p, axis=2))
+    cost = np.minimum(e, outlier_px) ** 2 @ wt / wt.sum()
+    k = int(np.argmin(cost))
+    return w[k], cost[k]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_pair_consensus_matches_numpy_reference(seed):
+    sensor = Sensor()
+    rng = np.random.default_rng(seed)
+    n = 30
+    x, y = rng.uniform(0, sensor.width_px, n), rng.uniform(0, sensor.height_px, n)
+    J = streak_jacobian(sensor, x, y, 0.05)
+    omega = np.radians(rng.normal(size=3) * 4.0)
+    m = np.einsum("nij,j->ni", J, omega) + 0.3 * rng.normal(size=(n, 2))
+    m *= np.where(rng.uniform(size=n) < 0.5, -1.0, 1.0)[:, None]
+    m[::2] = rng.normal(size=(15, 2)) * 6.0                         # half of them false
+    wt = rng.uniform(20, 225, n)
+    w, cost, found = pair_consensus(J, m, wt, 3.0, 12)
+    w_ref, cost_ref = _pair_reference(J, m, wt, 3.0, 12)
+    assert found
+    np.testing.assert_allclose(w, w_ref, rtol=1e-9, atol=1e-12)
+    assert cost == pytest.approx(cost_ref, rel=1e-9)
+    assert not pair_consensus(J[:1], m[:1], wt[:1], 3.0, 12)[2]     # no pair: none found
+
+
+def test_streak_field_when_false_blobs_outnumber_the_stars():
+    """7 streaks of a 10 deg/s rate among 10 wide, short false blobs (cosmic-ray tracks,
+    brighter): the rate comes back within its stated error; from the other starts alone
+    (the pair start disabled by an impossible margin) the fit collapses onto the false
+    blobs, as it did on a frame of the bench's hostile set."""
+    import starsmear.extract.streakfield as sf_mod
+
+    sensor = Sensor()
+    rng = np.random.default_rng(6)
+    T = 0.05
+    omega = np.radians([1.0, -9.9, -1.1])
+    nt, nf = 7, 10
+    x, y = rng.uniform(60, 964, nt + nf), rng.uniform(60, 964, nt + nf)
+    J = streak_jacobian(sensor, x, y, T)
+    m = np.einsum("nij,j->ni", J, omega)
+    m[:nt] += 0.4 * rng.normal(size=(nt, 2))
+    ang = rng.uniform(0, np.pi, nf)
+    m[nt:] = np.stack([np.cos(ang), np.sin(ang)], 1) * rng.uniform(1.5, 8.0, nf)[:, None]
+    order = np.r_[nt + np.arange(nf // 2), np.arange(nt), nt + np.arange(nf // 2, nf)]
+    L = np.linalg.norm(m, axis=1)
+    blobs = Blobs(x=x[order], y=y[order], flux=np.full(nt + nf, 1e4),
+                  peak_snr=np.r_[np.full(nf // 2, 40.0), np.full(nt, 20.0),
+                                 np.full(nf - nf // 2, 40.0)],
+                  axis=(m / L[:, None])[order], length_px=L[order],
+                  var_minor=np.full(nt + nf, 1.5), area=np.full(nt + nf, 30))
+    img = np.zeros((sensor.height_px, sensor.width_px))
+    field = estimate_streak_field(img, sensor, T, blobs=blobs)
+    d = min(field.omega_rad_s - omega, field.omega_rad_s + omega, key=np.linalg.norm)
+    assert field.n_used == nt
+    assert np.linalg.norm(d) < 3 * np.sqrt(np.trace(field.cov_rad2_s2))
+    assert np.linalg.norm(d[:2]) < np.radians(0.2)       # the streaks' cross-boresight part
+    margin = sf_mod.PAIR_MARGIN
+    try:
+        sf_mod.PAIR_MARGIN = 0.0
+        off = estimate_streak_field(img, sensor, T, blobs=blobs)
+    finally:
+        sf_mod.PAIR_MARGIN = margin
+    err_off = min(np.linalg.norm(off.omega_rad_s - omega), np.linalg.norm(off.omega_rad_s + omega))
+    assert err_off > np.radians(2.0)
 
 
 def test_label_max_is_maximum_at():
