@@ -66,7 +66,7 @@ class IdentifyConfig:
         (and by more than 5 sigma) is refused: the image is not of this FOV
     """
 
-    n_pattern: int = 9
+    n_pattern: int = 12
     tol_px: float = 3.0
     match_px: float = 4.0
     p_max: float = 1e-6

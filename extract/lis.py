@@ -2,6 +2,7 @@
 
 :func:`solve_image` chains, with no prior but the camera model and the exposure:
 
+0. the single-pixel spikes (hot pixels) set to their brightest neighbour (:func:`despiked`);
 1. the bright blobs and the streak field they imply (:mod:`extract.streakfield`:
    the body rate up to sign, and its covariance);
 2. the full-frame matched-filter detector (:func:`extract.fullframe.detect_streaks`)
@@ -36,7 +37,7 @@ from .identify import Identification, IdentifyConfig, identify
 from .patterns import PatternDatabase, pattern_database
 from .streakfield import StreakField, estimate_streak_field, find_blobs, refine_along
 
-__all__ = ["LisSolution", "solve_image", "sensor_fov_deg", "detection_sigma_px",
+__all__ = ["LisSolution", "solve_image", "sensor_fov_deg", "detection_sigma_px", "despiked",
            "catalog_positions", "detection_cov_px", "dither_if_quantised"]
 
 
@@ -143,6 +144,42 @@ def dither_if_quantised(image: np.ndarray) -> np.ndarray:
             return (img.astype(np.float32)
                     + rng.uniform(-0.5, 0.5, img.shape).astype(np.float32))
     return img if img.dtype == np.uint16 else img.astype(np.float32)
+
+
+#: a spike (hot pixel) stands more than SPIKE_SIGMA background sigmas above its brightest
+#: neighbour, and by more than SPIKE_FRAC of its height: a star's peak pixel, the optics'
+#: spot integrated over the pixel (sigma 0.98 px, the default sensor), exceeds its
+#: brightest neighbour by 38 % of its height centred in the pixel and by less elsewhere;
+#: along a streak by less still
+SPIKE_SIGMA, SPIKE_FRAC = 6.0, 0.6
+
+
+def despiked(image: np.ndarray, level: float, sigma: float) -> np.ndarray:
+    """``image`` with its single-pixel spikes (hot pixels; see :data:`SPIKE_SIGMA`) set to
+    their brightest neighbour; the same object when there are none.
+
+    A hot pixel on a streak is many times the streak's own pixels (20,000 e-/s over 50 ms
+    is ~1000 e-, a faint 10 deg/s streak has ~50 e- a pixel), so it pulls the matched
+    filter, and the centroid along the streak, by up to half the streak."""
+    from ._fit_kernels import find_spikes
+
+    cap = max(1024, image.size // 256)
+    ys, xs = np.empty(cap, np.int64), np.empty(cap, np.int64)
+    vals = np.empty(cap, np.float64)
+    excess = SPIKE_SIGMA * float(sigma)
+    t = float(level) + excess
+    # the rows' screen: a value of the image's type at or below the height examined
+    if image.dtype.kind in "iu":
+        info = np.iinfo(image.dtype)
+        screen = image.dtype.type(min(max(math.floor(t), info.min), info.max))
+    else:
+        screen = np.nextafter(image.dtype.type(t), image.dtype.type(-np.inf))
+    n = find_spikes(image, float(level), excess, SPIKE_FRAC, screen, ys, xs, vals)
+    if n == 0 or n > cap:      # none, or so many that they are not defects but the scene
+        return image
+    out = image.copy()
+    out[ys[:n], xs[:n]] = vals[:n].astype(image.dtype)
+    return out
 
 
 def _dithered_if_quantised(image: np.ndarray) -> tuple[np.ndarray, tuple[float, float]]:
@@ -272,6 +309,7 @@ def solve_image(image: np.ndarray, sensor: Sensor, *, exposure_s: float,
     if db is None:
         db = pattern_database(sensor_fov_deg(sensor))
     image, bg = _dithered_if_quantised(np.asarray(image))
+    image = despiked(image, *bg)
     blobs, _, _ = find_blobs(image, background=bg)
     sf = estimate_streak_field(image, sensor, exposure_s, blobs=blobs)
     blur = sf.boresight_px

@@ -257,3 +257,79 @@ def test_rolling_shutter_sign_of_a_hard_frame(hipparcos, db, index):
     sig = np.degrees(np.sqrt(np.diag(idt.cov_rad2))) * 3600
     assert cb <= 3 * math.hypot(sig[0], sig[1]) and rl <= 3 * sig[2]
     assert rl < 40.0, rl
+
+
+def _spikes_reference(img, level, excess_min, frac):
+    """Spikes by scipy's maximum filter over the 8 neighbours (only those inside the frame)."""
+    from scipy.ndimage import maximum_filter
+
+    f = img.astype(np.float64)
+    ring = np.ones((3, 3), bool)
+    ring[1, 1] = False
+    m = maximum_filter(f, footprint=ring, mode="constant", cval=-np.inf)
+    e = f - m
+    return (e > excess_min) & (e > frac * (f - level)), m
+
+
+@pytest.mark.parametrize("dtype", [np.uint16, np.float32])
+def test_despiked_removes_hot_pixels_not_stars(dtype):
+    """Single-pixel spikes (in the interior, on the border, in a corner, on a star) are set
+    to their brightest neighbour, as scipy's maximum filter finds them; the pixels of 400
+    stars (the sensor's pixel-integrated spot at random sub-pixel phases, 8 to 3000 DN at
+    the peak, with and without a 6 px streak) are never touched."""
+    from scipy.special import erf
+
+    from starsmear.extract.lis import SPIKE_FRAC, SPIKE_SIGMA, despiked
+
+    def pixel_integrated_gaussian(dx, dy, s):
+        def one(d):
+            return 0.5 * (erf((d + 0.5) / (math.sqrt(2) * s)) - erf((d - 0.5) / (math.sqrt(2) * s)))
+        return one(dx) * one(dy)
+
+    rng = np.random.default_rng(4)
+    H = W = 256
+    level, sigma = 100.0, 3.0
+    img = level + sigma * rng.normal(size=(H, W))
+    s = SENSOR.psf_sigma_px
+    for k in range(400):
+        x0, y0 = rng.uniform(3, W - 10), rng.uniform(3, H - 4)
+        amp = math.exp(rng.uniform(math.log(8.0 * sigma), math.log(3000.0)))
+        n = 1 if k % 2 else 13                     # a spot, or a 6 px streak of 13 steps
+        bx, by = int(x0) - 6, int(y0) - 6          # the star's box (its spot within 6 sigma)
+        yy, xx = np.mgrid[max(0, by):min(H, by + 20), max(0, bx):min(W, bx + 20)]
+        spot = sum(pixel_integrated_gaussian(xx - (x0 + 0.5 * j), yy - y0, s)
+                   for j in range(n)) / n
+        img[yy, xx] += amp * spot / spot.max()
+    stars = img.copy()
+    spikes = [(50, 60), (0, 17), (255, 255), (128, 0)]
+    for y, x in spikes:
+        img[y, x] += 900.0
+    img = np.clip(np.rint(img), 0, 65535).astype(dtype)
+    ref, m = _spikes_reference(img, level, SPIKE_SIGMA * sigma, SPIKE_FRAC)
+    assert {(int(y), int(x)) for y, x in zip(*np.nonzero(ref))} == set(spikes)
+    out = despiked(img, level, sigma)
+    changed = out != img
+    np.testing.assert_array_equal(changed, ref)
+    np.testing.assert_array_equal(out[changed], m[changed].astype(dtype))
+    # without the spikes nothing is touched, and the same object is returned
+    clean = np.clip(np.rint(stars), 0, 65535).astype(dtype)
+    assert despiked(clean, level, sigma) is clean
+
+
+def test_despiked_finds_the_sensors_hot_pixels(hipparcos):
+    """On a rendered 10 deg/s frame with hot pixels (the sensor's fixed pattern: the
+    renderer's own map), every pixel despiked is a hot pixel, and nearly all are found."""
+    from starsmear.extract.lis import _dithered_if_quantised, despiked
+    from starsmear.sim.noise import fixed_patterns
+
+    hot_sensor = dataclasses.replace(SENSOR, hot_pixel_fraction=2e-4)
+    sc = Scene.from_pointing(math.radians(120.0), math.radians(15.0), 0.3, sensor=hot_sensor,
+                             exposure_s=T, catalog=hipparcos,
+                             motion=AngularMotion.constant(np.radians([5.0, -7.0, 4.0])))
+    fr = RenderFrame().run(FrameData(sensor=hot_sensor, rng=2, scene=sc)).frame
+    img, (level, sigma) = _dithered_if_quantised(np.asarray(fr.pixels))
+    changed = despiked(img, level, sigma) != img
+    hot = fixed_patterns(hot_sensor).hot
+    assert hot.sum() > 150
+    assert not (changed & ~hot).any()
+    assert (changed & hot).sum() >= 0.95 * hot.sum()
