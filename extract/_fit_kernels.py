@@ -7,8 +7,8 @@
   (:func:`extract.streakfield.estimate_streak_field`), and :func:`pair_consensus`, its
   consensus start from pairs of blobs;
 * :func:`along_correlation`: the stars' profiles along their own streaks and their
-  correlation with the streak's along-track factor
-  (:func:`extract.streakfield.refine_along`);
+  correlation with the streak's along-track factor, and :func:`across_correlation`, across
+  them with the spot's Gaussian (:func:`extract.streakfield.refine_along`);
 * :func:`find_spikes`: the single-pixel spikes (hot pixels) of
   :func:`extract.lis.despiked`;
 * :func:`rotation_jacobian`: the central differences of the projection of
@@ -32,7 +32,7 @@ from ..sim.attitude import rotated_row_major
 from ..sim.camera import pixel, rotated_pixels
 
 __all__ = ["gauss_newton_attitude", "streak_irls", "pair_consensus", "along_correlation",
-           "find_spikes", "rotation_jacobian"]
+           "across_correlation", "find_spikes", "rotation_jacobian"]
 
 
 @njit(cache=True, fastmath=False, error_model="numpy", inline="always")
@@ -375,6 +375,43 @@ def along_correlation(img, x, y, u, bkg, half_len, s, t, c, wc, taus):
         for q in range(nt + nk - 1):          # d = t_j - tau_k with q = j + nk - 1 - k
             d = t[0] - taus[nk - 1] + q * step
             A[q] = math.erf((d + h) / k) - math.erf((d - h) / k)
+        for m in range(nk):
+            acc = 0.0
+            for j in range(nt):
+                acc += A[j + nk - 1 - m] * P[j]
+            out[i, m] = acc
+    return out
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def across_correlation(img, x, y, u, bkg, half_len, s, t, taus):
+    """For :func:`extract.streakfield.refine_along`: each star's profile across its streak
+    correlated with the spot's Gaussian, at shifts ``taus``.
+
+    Star i's profile at t_j (px across, along v_i = (-u_i1, u_i0) from (x_i, y_i)) is the
+    sum over the offsets c = -H_i, ..., H_i (1 px apart along u_i, H_i = floor of
+    ``half_len``) of (image - bkg_i) (bilinear samples, edges replicated); the template at
+    offset d is exp(-d^2 / 2 s^2).  ``t`` and ``taus`` are evenly spaced with the same
+    step.  Returns (n, len(taus)): sum_j template(t_j - tau_k) profile_j.
+    """
+    n, nt, nk = x.shape[0], t.shape[0], taus.shape[0]
+    step = t[1] - t[0] if nt > 1 else 1.0
+    out = np.zeros((n, nk))
+    P = np.empty(nt)
+    A = np.empty(nt + nk - 1)
+    for q in range(nt + nk - 1):
+        d = t[0] - taus[nk - 1] + q * step
+        A[q] = math.exp(-d * d / (2.0 * s * s))
+    for i in range(n):
+        ux, uy = u[i, 0], u[i, 1]
+        H = int(math.floor(half_len[i]))
+        for j in range(nt):
+            acc = 0.0
+            for c in range(-H, H + 1):
+                X = x[i] - t[j] * uy + c * ux
+                Y = y[i] + t[j] * ux + c * uy
+                acc += _bilinear_replicate(img, X, Y) - bkg[i]
+            P[j] = acc
         for m in range(nk):
             acc = 0.0
             for j in range(nt):

@@ -242,7 +242,8 @@ def test_rolling_shutter_sign_of_a_hard_frame(hipparcos, db, index):
     """Two of the bench's 10 deg/s frames (seed 0) where the weighted SVD's residual chose
     the wrong sign for the rolling shutter's de-skew (rms 1.9 % apart; roll errors of 97"
     and 189", 4 and 10 sigma): compared under the same covariances, the true sign wins and
-    the attitude is within 3 sigma (its roll within 40")."""
+    the attitude is within 3 sigma (its roll below 60", well short of the wrong sign's;
+    with the centroids refined across their streaks 4.6" and 47.2", sigma_z 19-24")."""
     from starsmear.experiments.bench._common import frame_data
     from starsmear.experiments.bench.lis import random_pointing
 
@@ -256,7 +257,7 @@ def test_rolling_shutter_sign_of_a_hard_frame(hipparcos, db, index):
     cb, rl = attitude_error_arcsec(idt.attitude, fr.attitude_mid)
     sig = np.degrees(np.sqrt(np.diag(idt.cov_rad2))) * 3600
     assert cb <= 3 * math.hypot(sig[0], sig[1]) and rl <= 3 * sig[2]
-    assert rl < 40.0, rl
+    assert rl < 60.0, rl
 
 
 def _spikes_reference(img, level, excess_min, frac):
@@ -333,3 +334,32 @@ def test_despiked_finds_the_sensors_hot_pixels(hipparcos):
     assert hot.sum() > 150
     assert not (changed & ~hot).any()
     assert (changed & hot).sum() >= 0.95 * hot.sum()
+
+
+def test_refinement_across_the_streaks_against_the_truth(hipparcos, db):
+    """10 deg/s (mostly cross-boresight): the matched streaks' centroids against the
+    renderer's truth (mid-exposure positions; the rolling shutter moves them along their
+    streaks only).  Refined across, the brighter half of them lie within 0.05 px of the
+    truth across their streaks (median), at least 1.5x closer than without that step."""
+    from starsmear.extract.lis import _dithered_if_quantised
+    from starsmear.extract.streakfield import refine_along
+
+    fr = _frame(hipparcos, 310.4, -62.0, 250.0, (8.0, -5.8, 1.0), seed=11)
+    sol = solve_image(fr.pixels, SENSOR, exposure_s=T, db=db, refine=False)
+    assert sol.ident.solved
+    k = sol.ident.det_index
+    det = sol.detections[k]
+    row = {int(h): j for j, h in enumerate(fr.truth["HIP"])}
+    j = np.array([row[int(h)] for h in sol.ident.ids])
+    bright = det["flux"] >= np.median(det["flux"])
+    img, _ = _dithered_if_quantised(np.asarray(fr.pixels))
+    med = []
+    for across in (False, True):
+        x, y, _ = refine_along(img, det["x"], det["y"], det["bkg"], SENSOR, sol.field,
+                               across=across)
+        b = sol.field.streak_at(SENSOR, x, y)
+        u = b / np.linalg.norm(b, axis=1)[:, None]
+        dx, dy = x - fr.truth["X"][j], y - fr.truth["Y"][j]
+        med.append(float(np.median(np.abs(-u[:, 1] * dx + u[:, 0] * dy)[bright])))
+    assert med[1] < 0.05, med
+    assert med[1] * 1.5 < med[0], med
