@@ -282,7 +282,6 @@ def find_spikes(img, level, excess_min, frac, screen, ys, xs, vals):
     tested as a whole, without branches (passes the compiler vectorises), and only rows
     with a spike, and the frame's border, are examined pixel by pixel."""
     H, W = img.shape
-    cap = ys.shape[0]
     n = 0
     lev = np.float32(level)
     emin = np.float32(excess_min)
@@ -313,19 +312,23 @@ def find_spikes(img, level, excess_min, frac, screen, ys, xs, vals):
             if hit == 0:                      # the row's two end pixels remain
                 for x in (0, W - 1):
                     if row[x] > screen:
-                        ok, m = _spike_at(img, y, x, level, excess_min, frac)
-                        if ok:
-                            if n < cap:
-                                ys[n], xs[n], vals[n] = y, x, m
-                            n += 1
+                        n = _record_spike(img, y, x, level, excess_min, frac, ys, xs, vals, n)
                 continue
         for x in range(W):
             if row[x] > screen:
-                ok, m = _spike_at(img, y, x, level, excess_min, frac)
-                if ok:
-                    if n < cap:
-                        ys[n], xs[n], vals[n] = y, x, m
-                    n += 1
+                n = _record_spike(img, y, x, level, excess_min, frac, ys, xs, vals, n)
+    return n
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _record_spike(img, y, x, level, excess_min, frac, ys, xs, vals, n):
+    """Pixel (y, x), if a spike, as the n-th of :func:`find_spikes` (kept while there is
+    room); the new count."""
+    ok, m = _spike_at(img, y, x, level, excess_min, frac)
+    if ok:
+        if n < ys.shape[0]:
+            ys[n], xs[n], vals[n] = y, x, m
+        n += 1
     return n
 
 
