@@ -96,3 +96,23 @@ def test_default_chunk_frames():
     assert default_chunk_frames(2000, 2) == 50 and default_chunk_frames(200, 2) == 13
     assert default_chunk_frames(5, 1) == 10 and default_chunk_frames(400, 1) == 50
     assert default_chunk_frames(10 ** 6, 100) == 50 and default_chunk_frames(10 ** 6, None) == 10
+
+
+def test_index_quaternion_has_scipys_bits():
+    """The index's quaternion is scipy's (Rotation.from_matrix(C).as_quat(), scalar moved
+    first, w >= 0) to the last bit: 5000 random rotations, and the cases where the choice
+    of the largest of the diagonal and the trace ties or flips (the identity, half turns
+    about each axis and about diagonals)."""
+    from starsmear.experiments.dataset import _quaternion
+
+    mats = list(Rotation.random(5000, random_state=3).as_matrix())
+    mats += [np.eye(3)]
+    for axis in (np.eye(3).tolist() + [[1, 1, 0], [0, 1, 1], [1, 1, 1]]):
+        for angle in (np.pi, np.pi / 2, 1e-9):
+            mats.append(Rotation.from_rotvec(np.asarray(axis, float) / np.linalg.norm(axis)
+                                             * angle).as_matrix())
+    for C in mats:
+        x, y, z, w = Rotation.from_matrix(C).as_quat()
+        ref = np.array([w, x, y, z])
+        ref = -ref if w < 0 else ref
+        np.testing.assert_array_equal(_quaternion(C), ref)
