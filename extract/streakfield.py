@@ -405,16 +405,7 @@ def refine_along(image: np.ndarray, x: np.ndarray, y: np.ndarray, bkg: np.ndarra
     Cr = along_correlation(np.ascontiguousarray(img), x[use], y[use],
                            np.ascontiguousarray(u), np.asarray(bkg, float)[use], L / 2.0, s, t,
                            c, wc, taus)
-    m = len(use)
-    k = np.argmax(Cr, axis=1)
-    inner = (k > 0) & (k < len(taus) - 1)
-    r = np.arange(m)
-    km = np.clip(k, 1, len(taus) - 2)
-    c0, c1, c2 = Cr[r, km - 1], Cr[r, km], Cr[r, km + 1]
-    den = c0 - 2 * c1 + c2
-    frac = np.where(den < 0, 0.5 * (c0 - c2) / np.where(den < 0, den, -1.0), 0.0)
-    tau = taus[km] + np.clip(frac, -0.5, 0.5) * step_px
-    ok = inner & (Cr[r, km] > 0)
+    tau, ok = _parabola_peak(Cr, taus, step_px)
     xn, yn = x.copy(), y.copy()
     xn[use[ok]] += tau[ok] * u[ok, 0]
     yn[use[ok]] += tau[ok] * u[ok, 1]
@@ -432,13 +423,21 @@ def refine_along(image: np.ndarray, x: np.ndarray, y: np.ndarray, bkg: np.ndarra
         Ca = across_correlation(np.ascontiguousarray(img), xn[use], yn[use],
                                 np.ascontiguousarray(u), np.asarray(bkg, float)[use], L / 2.0,
                                 s, ta, ka)
-        k = np.argmax(Ca, axis=1)
-        km = np.clip(k, 1, len(ka) - 2)
-        c0, c1, c2 = Ca[r, km - 1], Ca[r, km], Ca[r, km + 1]
-        den = c0 - 2 * c1 + c2
-        frac = np.where(den < 0, 0.5 * (c0 - c2) / np.where(den < 0, den, -1.0), 0.0)
-        dc = ka[km] + np.clip(frac, -0.5, 0.5) * st
-        oka = (k > 0) & (k < len(ka) - 1) & (Ca[r, km] > 0)
+        dc, oka = _parabola_peak(Ca, ka, st)
         xn[use[oka]] += dc[oka] * v[oka, 0]
         yn[use[oka]] += dc[oka] * v[oka, 1]
     return xn, yn, moved
+
+
+def _parabola_peak(C: np.ndarray, grid: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's peak of the correlations ``C`` (n, len(grid)) on the evenly spaced
+    ``grid``: the largest sample moved by the parabola through it and its neighbours (at
+    most half a step); and whether that peak is inside the grid and positive."""
+    k = np.argmax(C, axis=1)
+    r = np.arange(len(C))
+    km = np.clip(k, 1, len(grid) - 2)
+    c0, c1, c2 = C[r, km - 1], C[r, km], C[r, km + 1]
+    den = c0 - 2 * c1 + c2
+    frac = np.where(den < 0, 0.5 * (c0 - c2) / np.where(den < 0, den, -1.0), 0.0)
+    peak = grid[km] + np.clip(frac, -0.5, 0.5) * step
+    return peak, (k > 0) & (k < len(grid) - 1) & (c1 > 0)
