@@ -378,12 +378,20 @@ def along_correlation(img, x, y, u, bkg, half_len, s, t, c, wc, taus):
         for q in range(nt + nk - 1):          # d = t_j - tau_k with q = j + nk - 1 - k
             d = t[0] - taus[nk - 1] + q * step
             A[q] = math.erf((d + h) / k) - math.erf((d - h) / k)
-        for m in range(nk):
-            acc = 0.0
-            for j in range(nt):
-                acc += A[j + nk - 1 - m] * P[j]
-            out[i, m] = acc
+        _lattice_correlation(A, P, out[i])
     return out
+
+
+@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _lattice_correlation(A, P, o):
+    """o[m] = sum_j A[j + nk - 1 - m] P[j] (nk = len(o)): a profile P sampled on the
+    lattice of the template A (whose entry q is at offset t_0 - tau_last + q step)."""
+    nk, nt = o.shape[0], P.shape[0]
+    for m in range(nk):
+        acc = 0.0
+        for j in range(nt):
+            acc += A[j + nk - 1 - m] * P[j]
+        o[m] = acc
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -415,11 +423,7 @@ def across_correlation(img, x, y, u, bkg, half_len, s, t, taus):
                 Y = y[i] + t[j] * ux + c * uy
                 acc += _bilinear_replicate(img, X, Y) - bkg[i]
             P[j] = acc
-        for m in range(nk):
-            acc = 0.0
-            for j in range(nt):
-                acc += A[j + nk - 1 - m] * P[j]
-            out[i, m] = acc
+        _lattice_correlation(A, P, out[i])
     return out
 
 
