@@ -120,11 +120,16 @@ def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, 
 
     Returns the attitude (3, 3), its covariance (3, 3) rad^2 about the sensor axes, and
     the rms angular residual (rad).  A ``details`` dict given with the pixel fit receives
-    the covariances in use (``R``, (n, 2, 2) px^2, rescaled) and the stars used (``use``).
+    the covariances in use (``R``, (n, 2, 2) px^2, rescaled) and the stars used (``use``);
+    any ``details`` dict receives the rms residual (rad) of the weighted SVD (``rms_svd``:
+    what the call without the pixel fit returns).
     """
     w = 1.0 / np.square(sigma_rad)
     C = solve_wahba(body, ref, w)
     dof = max(1, 2 * len(body) - 3)
+    if details is not None:
+        r0 = _cross_norm(body, ref @ C.T)
+        details["rms_svd"] = float(np.sqrt(np.mean(r0 * r0)))
     if cov_px is not None and xy is not None and sensor is not None and len(body) >= 3:
         from ..sim.camera import camera_constants
         from ._fit_kernels import gauss_newton_attitude

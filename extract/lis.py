@@ -236,11 +236,10 @@ def _rolling_shutter(ident, det, sig, cov, along, sensor: Sensor, sf: StreakFiel
     for sgn in (1.0, -1.0):
         xy = np.stack([x, y], axis=1) - sgn * shift
         b = unproject(sensor, xy[:, 0], xy[:, 1])
-        _, _, rms_svd = weighted_attitude(b, ref, sig[k] * pix)
         fit: dict = {}
         C, P, rms = weighted_attitude(b, ref, sig[k] * pix, xy=xy, cov_px=cov[k], sensor=sensor,
                                       along=None if along is None else along[k], details=fit)
-        fits.append((rms_svd, C, P, rms, xy, fit.get("R", cov[k]),
+        fits.append((fit["rms_svd"], C, P, rms, xy, fit.get("R", cov[k]),
                      fit.get("use", np.ones(len(k), bool))))
     R = min(fits, key=lambda f: f[0])[5]
     use = fits[0][6] & fits[1][6]
