@@ -23,7 +23,11 @@ sigma) and a :class:`extract.patterns.PatternDatabase`:
    of candidate patterns verified so far (the trials).  The first candidate with
    ``p_false <= p_max`` is the solution; else there is none.
 5. Refinement: all detections matched to the verification stars again with the
-   attitude, weighted Wahba, twice (:func:`weighted_attitude`).
+   attitude, weighted Wahba, twice (:func:`weighted_attitude`).  The refined attitude
+   must match at least ``min_complete`` of the verification stars it puts on the
+   detector, else the search goes on: an attitude right about a compact pattern and
+   wrong in roll matches the pattern's neighbours (which the binomial test counts as
+   chance matches) and little else.
 
 The attitude covariance (rad^2, about the sensor axes) is Shuster's
 P = (sum_i w_i (I - b_i b_i^T))^-1 with w_i = 1 / sigma_i^2 (the centroid
@@ -61,6 +65,8 @@ class IdentifyConfig:
     match_px : verification match radius (px)
     p_max : largest false-match probability accepted
     min_matched : fewest verified stars (the pattern's four included)
+    min_complete : fewest of the verification stars that the refined attitude puts on the
+        detector that must be matched (a fraction)
     max_candidates : candidate patterns verified at most (then: no solution)
     max_scale_error : a solution whose stars' plate scale differs from the camera's by more
         (and by more than 5 sigma) is refused: the image is not of this FOV
@@ -71,6 +77,7 @@ class IdentifyConfig:
     match_px: float = 4.0
     p_max: float = 1e-6
     min_matched: int = 8
+    min_complete: float = 0.3
     max_candidates: int = 2000
     max_scale_error: float = 0.002
 
@@ -115,8 +122,13 @@ def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, 
     unit directions ``along`` (n, 2), the residuals along and across them are scaled
     separately: each component's covariance by its own reduced chi^2 when that exceeds
     1 (a streak's position is less certain along it than any model of ours says), the
-    stars then more than 4 sigma off left out, and the fit repeated with those weights.  Otherwise the covariance is scaled by the
-    reduced chi^2 of the residuals when that exceeds 1.
+    stars then more than 4 sigma off left out, and the fit repeated with those weights.
+    The covariance is scaled by the reduced chi^2 of the residuals when that exceeds 1;
+    after the pixel fit of 6 stars or more it is then raised to the residuals' own
+    (:func:`sandwich_hc3`) in the directions where that is larger (:func:`loewner_cover`):
+    the centroids' errors along their streaks are heavy-tailed (at 5-10 deg/s 2-5 % of the
+    stars beyond 3 of their stated sigmas, 0.6-2.7 % beyond 4), and one scale for all the
+    stars misses a few bad ones that move the attitude.
 
     Returns the attitude (3, 3), its covariance (3, 3) rad^2 about the sensor axes, and
     the rms angular residual (rad).  A ``details`` dict given with the pixel fit receives
@@ -151,10 +163,14 @@ def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, 
         Rinv = np.linalg.inv(R) * use[:, None, None]
         F = np.einsum("nki,nkl,nlj->ij", J, Rinv, J)
         chi2 = float(np.einsum("ni,nij,nj->", r, Rinv, r)) / max(1, 2 * int(use.sum()) - 3)
-        P = np.linalg.inv(F)
+        A = np.linalg.inv(F)
         res = _cross_norm(body, ref @ C.T)
         if details is not None:
             details.update(R=R, use=use)
+        P = A * max(1.0, chi2)
+        if int(use.sum()) >= 6:
+            P = loewner_cover(P, sandwich_hc3(J, Rinv, r, A))
+        return C, P, float(np.sqrt(np.mean(res * res)))
     else:
         F = np.eye(3) * w.sum() - (w[:, None] * body).T @ body     # sum w (I - b b^T)
         try:
@@ -164,6 +180,50 @@ def weighted_attitude(body: np.ndarray, ref: np.ndarray, sigma_rad: np.ndarray, 
         res = _cross_norm(body, ref @ C.T)
         chi2 = float(np.sum(w * res * res)) / dof
     return C, P * max(1.0, chi2), float(np.sqrt(np.mean(res * res)))
+
+
+def sandwich_hc3(J: np.ndarray, Rinv: np.ndarray, r: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """The residuals' own covariance of a weighted least-squares attitude (HC3 sandwich).
+
+    J (n, 2, 3) the pixel Jacobians, Rinv (n, 2, 2) the weights (0 for a star not used), r
+    (n, 2) the residuals, A = (sum J^T Rinv J)^-1.  In whitened coordinates (W = Rinv^1/2,
+    the symmetric root, closed form for 2 x 2), each star's residual is divided by one
+    less its own leverage block H_i = W J_i A J_i^T W (a star that pins the fit leaves a
+    small residual), and A (sum g_i g_i^T) A is returned, g_i = (W J_i)^T (I - H_i)^-1 W r_i.
+    Right when the weights are wrong star by star (heavy-tailed centroids along their
+    streaks): a model covariance is right only up to one scale."""
+    a, b, d = Rinv[:, 0, 0], 0.5 * (Rinv[:, 0, 1] + Rinv[:, 1, 0]), Rinv[:, 1, 1]
+    sq = np.sqrt(np.maximum(a * d - b * b, 0.0))
+    den = np.sqrt(np.maximum(a + d + 2.0 * sq, 0.0))
+    ok = den > 0
+    den = np.where(ok, den, 1.0)
+    W = np.empty_like(Rinv)
+    W[:, 0, 0], W[:, 1, 1] = (a + sq) / den, (d + sq) / den
+    W[:, 0, 1] = W[:, 1, 0] = b / den
+    W[~ok] = 0.0
+    Jw = np.einsum("nij,njk->nik", W, J)
+    rw = np.einsum("nij,nj->ni", W, r)
+    H = np.einsum("nik,kl,njl->nij", Jw, A, Jw)
+    e00, e01, e10, e11 = 1.0 - H[:, 0, 0], -H[:, 0, 1], -H[:, 1, 0], 1.0 - H[:, 1, 1]
+    det = e00 * e11 - e01 * e10
+    det = np.where(np.abs(det) > 1e-12, det, 1e-12)
+    rt = np.stack([(e11 * rw[:, 0] - e01 * rw[:, 1]) / det,
+                   (e00 * rw[:, 1] - e10 * rw[:, 0]) / det], axis=1)
+    g = np.einsum("nik,ni->nk", Jw, rt)
+    return A @ (g.T @ g) @ A
+
+
+def loewner_cover(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """P^1/2 max(I, M) P^1/2 with M = P^-1/2 Q P^-1/2: P, raised in the directions where Q
+    is larger (to Q there); P itself where Q is not.  P must be positive definite (else P)."""
+    lam, V = np.linalg.eigh(0.5 * (P + P.T))
+    if not np.all(np.isfinite(Q)) or lam.min() <= 0:
+        return P
+    S = (V * np.sqrt(lam)) @ V.T
+    Si = (V / np.sqrt(lam)) @ V.T
+    M = Si @ Q @ Si
+    mu, U = np.linalg.eigh(0.5 * (M + M.T))
+    return S @ ((U * np.maximum(mu, 1.0)) @ U.T) @ S
 
 
 def _cross_norm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -248,6 +308,7 @@ def identify(x: np.ndarray, y: np.ndarray, brightness: np.ndarray, sigma_px: np.
     Dimg = np.arccos(G)
     trials = 0
     best_p = 1.0
+    incomplete = ""
     t_lim = 1e9
     t0 = time.perf_counter()
     for quad in _image_patterns(len(top)):
@@ -281,11 +342,17 @@ def identify(x: np.ndarray, y: np.ndarray, brightness: np.ndarray, sigma_px: np.
             if p <= cfg.p_max and len(dj) + 4 >= cfg.min_matched:
                 det = np.concatenate([top[q], dj])
                 ids = np.concatenate([pat_ids, db.verify_ids[vi]])
-                return _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius,
-                               p, trials, catalog_u, np.stack([x, y], axis=1), cov_px, along)
+                found = _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius,
+                                p, trials, catalog_u, np.stack([x, y], axis=1), cov_px, along)
+                if found.solved or not found.reason.startswith(_INCOMPLETE):
+                    return found
+                incomplete = found.reason    # locally right, globally wrong: search on
             if trials >= cfg.max_candidates or time.perf_counter() - t0 > t_lim:
                 return Identification(solved=False, p_false=best_p, n_candidates=trials,
                                       reason=f"no verified match in {trials} candidates")
+    if incomplete:
+        return Identification(solved=False, p_false=best_p, n_candidates=trials,
+                              reason=incomplete)
     return Identification(solved=False, p_false=best_p, n_candidates=trials,
                           reason=("no catalog pattern matches the image's stars" if not trials
                                   else f"no verified match in {trials} candidate patterns "
@@ -307,6 +374,10 @@ def _plate_scale(C, body, ref, sensor) -> tuple[float, float]:
     return float(np.sum(ri * rc)) / den, 1.0 / math.sqrt(den)
 
 
+#: the start of the reason of a refined attitude that matches too few of its stars
+_INCOMPLETE = "the best attitude matches only"
+
+
 def _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius, p, trials,
             catalog_u, xy, cov_px, along) -> Identification:
     """Weighted attitude of the matched stars; all detections matched again, twice."""
@@ -322,11 +393,18 @@ def _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius, p, t
     rms = math.nan
     for _ in range(2):
         C, P, rms = weighted_attitude(b_all[det], ref_of(ids), sig[det])
-        dj, vi, _, _ = _verify(C, db, sensor, tree, n, cfg.match_px, radius,
-                               np.zeros(0, np.int64))
+        dj, vi, _, nv = _verify(C, db, sensor, tree, n, cfg.match_px, radius,
+                                np.zeros(0, np.int64))
         if len(dj) < 4:
             break
         det, ids = dj, db.verify_ids[vi]
+    if len(dj) < cfg.min_complete * nv:
+        # the pattern's neighbours match, the rest of the field does not: an attitude right
+        # about the pattern and wrong in roll (a compact pattern, pinned by one far chance
+        # match); a correct one matches 0.58-1.0 of them (bench frames, 0-10 deg/s)
+        return Identification(solved=False, p_false=p, n_candidates=trials,
+                              reason=f"{_INCOMPLETE} {len(dj)} of the {nv} catalog stars it "
+                              "puts on the detector")
     C, P, rms = weighted_attitude(b_all[det], ref_of(ids), sig[det], xy=xy[det],
                                   cov_px=None if cov_px is None else cov_px[det], sensor=sensor,
                                   along=None if along is None else along[det])

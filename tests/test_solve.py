@@ -260,6 +260,31 @@ def test_rolling_shutter_sign_of_a_hard_frame(hipparcos, db, index):
     assert rl < 60.0, rl
 
 
+def test_attitude_right_only_about_a_compact_pattern_is_refused(hipparcos, db):
+    """A bench frame with false sources (seed 2, part 99, frame 400, 10 deg/s) whose first
+    verified pattern is compact: its attitude is right about the pattern and 1.5 deg off in
+    roll, its five verified neighbours are true stars (which the binomial test takes for
+    chance matches, p_false 2.4e-7) and one far chance match pins the roll.  Refined, that
+    attitude matched 10 of the 68 verification stars it put on the detector (a correct one
+    matches 0.58-1.0 of them): it is refused and the search goes on to a correct solution
+    (cross-boresight and roll within 3 sigma)."""
+    from starsmear.experiments.bench._common import frame_data
+    from starsmear.experiments.bench.lis import HOSTILE, random_pointing
+
+    hs = dataclasses.replace(SENSOR, **HOSTILE)
+    rng = np.random.default_rng([2, 99, 400])
+    (ra, dec, roll), w = random_pointing(rng, 10.0)
+    sc = Scene.from_pointing(ra, dec, roll, sensor=hs, exposure_s=T,
+                             motion=AngularMotion.constant(w), catalog=hipparcos)
+    fr = RenderFrame().run(frame_data(hs, sc, rng)).frame
+    idt = solve_image(fr.pixels, hs, exposure_s=T, db=db).ident
+    assert idt.solved
+    cb, rl = attitude_error_arcsec(idt.attitude, fr.attitude_mid)
+    sig = np.degrees(np.sqrt(np.diag(idt.cov_rad2))) * 3600
+    assert cb <= 3 * math.hypot(sig[0], sig[1]) and rl <= 3 * sig[2], (cb, rl, sig)
+    assert len(idt.ids) >= 0.3 * 68
+
+
 def _spikes_reference(img, level, excess_min, frac):
     """Spikes by scipy's maximum filter over the 8 neighbours (only those inside the frame)."""
     from scipy.ndimage import maximum_filter
