@@ -449,3 +449,51 @@ def rotation_jacobian(s, d, cam, exposure_s, J):
             xm, ym = pixel(s0 - e0, s1 - e1, s2 - e2, cam)
             J[i, 0, k] = (xp - xm) / (2 * d) * exposure_s
             J[i, 1, k] = (yp - ym) / (2 * d) * exposure_s
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def hc3_meat(J, Rinv, r, A):
+    """sum g_i g_i^T of :func:`extract.identify.sandwich_hc3` (the meat of the sandwich):
+    per star the symmetric root W of Rinv_i (closed form; 0 for a star not used), the
+    whitened Jacobian W J_i and residual W r_i, the leverage block H_i = W J_i A J_i^T W and
+    g_i = (W J_i)^T (I - H_i)^-1 W r_i."""
+    n = J.shape[0]
+    B = np.zeros((3, 3))
+    jw = np.empty((2, 3))
+    t = np.empty((2, 3))
+    for i in range(n):
+        a, d = Rinv[i, 0, 0], Rinv[i, 1, 1]
+        b = 0.5 * (Rinv[i, 0, 1] + Rinv[i, 1, 0])
+        sq = math.sqrt(max(a * d - b * b, 0.0))
+        den = math.sqrt(max(a + d + 2.0 * sq, 0.0))
+        if not den > 0.0:
+            continue
+        w00, w01, w11 = (a + sq) / den, b / den, (d + sq) / den
+        for k in range(3):
+            jw[0, k] = w00 * J[i, 0, k] + w01 * J[i, 1, k]
+            jw[1, k] = w01 * J[i, 0, k] + w11 * J[i, 1, k]
+        rw0 = w00 * r[i, 0] + w01 * r[i, 1]
+        rw1 = w01 * r[i, 0] + w11 * r[i, 1]
+        for m in range(2):
+            for k in range(3):
+                t[m, k] = jw[m, 0] * A[0, k] + jw[m, 1] * A[1, k] + jw[m, 2] * A[2, k]
+        h00 = t[0, 0] * jw[0, 0] + t[0, 1] * jw[0, 1] + t[0, 2] * jw[0, 2]
+        h01 = t[0, 0] * jw[1, 0] + t[0, 1] * jw[1, 1] + t[0, 2] * jw[1, 2]
+        h11 = t[1, 0] * jw[1, 0] + t[1, 1] * jw[1, 1] + t[1, 2] * jw[1, 2]
+        e00, e01, e11 = 1.0 - h00, -h01, 1.0 - h11
+        det = e00 * e11 - e01 * e01
+        if abs(det) < 1e-12:
+            det = 1e-12
+        rt0 = (e11 * rw0 - e01 * rw1) / det
+        rt1 = (e00 * rw1 - e01 * rw0) / det
+        g0 = jw[0, 0] * rt0 + jw[1, 0] * rt1
+        g1 = jw[0, 1] * rt0 + jw[1, 1] * rt1
+        g2 = jw[0, 2] * rt0 + jw[1, 2] * rt1
+        B[0, 0] += g0 * g0
+        B[0, 1] += g0 * g1
+        B[0, 2] += g0 * g2
+        B[1, 1] += g1 * g1
+        B[1, 2] += g1 * g2
+        B[2, 2] += g2 * g2
+    B[1, 0], B[2, 0], B[2, 1] = B[0, 1], B[0, 2], B[1, 2]
+    return B

@@ -192,38 +192,28 @@ def sandwich_hc3(J: np.ndarray, Rinv: np.ndarray, r: np.ndarray, A: np.ndarray) 
     small residual), and A (sum g_i g_i^T) A is returned, g_i = (W J_i)^T (I - H_i)^-1 W r_i.
     Right when the weights are wrong star by star (heavy-tailed centroids along their
     streaks): a model covariance is right only up to one scale."""
-    a, b, d = Rinv[:, 0, 0], 0.5 * (Rinv[:, 0, 1] + Rinv[:, 1, 0]), Rinv[:, 1, 1]
-    sq = np.sqrt(np.maximum(a * d - b * b, 0.0))
-    den = np.sqrt(np.maximum(a + d + 2.0 * sq, 0.0))
-    ok = den > 0
-    den = np.where(ok, den, 1.0)
-    W = np.empty_like(Rinv)
-    W[:, 0, 0], W[:, 1, 1] = (a + sq) / den, (d + sq) / den
-    W[:, 0, 1] = W[:, 1, 0] = b / den
-    W[~ok] = 0.0
-    Jw = np.einsum("nij,njk->nik", W, J)
-    rw = np.einsum("nij,nj->ni", W, r)
-    H = np.einsum("nik,kl,njl->nij", Jw, A, Jw)
-    e00, e01, e10, e11 = 1.0 - H[:, 0, 0], -H[:, 0, 1], -H[:, 1, 0], 1.0 - H[:, 1, 1]
-    det = e00 * e11 - e01 * e10
-    det = np.where(np.abs(det) > 1e-12, det, 1e-12)
-    rt = np.stack([(e11 * rw[:, 0] - e01 * rw[:, 1]) / det,
-                   (e00 * rw[:, 1] - e10 * rw[:, 0]) / det], axis=1)
-    g = np.einsum("nik,ni->nk", Jw, rt)
-    return A @ (g.T @ g) @ A
+    from ._fit_kernels import hc3_meat
+
+    A = np.ascontiguousarray(A, dtype=float)
+    B = hc3_meat(np.ascontiguousarray(J, dtype=float), np.ascontiguousarray(Rinv, dtype=float),
+                 np.ascontiguousarray(r, dtype=float), A)
+    return A @ B @ A
 
 
 def loewner_cover(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """P^1/2 max(I, M) P^1/2 with M = P^-1/2 Q P^-1/2: P, raised in the directions where Q
-    is larger (to Q there); P itself where Q is not.  P must be positive definite (else P)."""
-    lam, V = np.linalg.eigh(0.5 * (P + P.T))
-    if not np.all(np.isfinite(Q)) or lam.min() <= 0:
+    """L max(I, M) L^T with P = L L^T (Cholesky) and M = L^-1 Q L^-T: P, raised in the
+    directions where Q is larger (to Q there), P itself where Q is not (any root of P gives
+    the same matrix).  P must be positive definite (else P is returned)."""
+    if not np.all(np.isfinite(Q)):
         return P
-    S = (V * np.sqrt(lam)) @ V.T
-    Si = (V / np.sqrt(lam)) @ V.T
-    M = Si @ Q @ Si
+    try:
+        L = np.linalg.cholesky(0.5 * (P + P.T))
+    except np.linalg.LinAlgError:
+        return P
+    Li = np.linalg.inv(L)
+    M = Li @ Q @ Li.T
     mu, U = np.linalg.eigh(0.5 * (M + M.T))
-    return S @ ((U * np.maximum(mu, 1.0)) @ U.T) @ S
+    return L @ ((U * np.maximum(mu, 1.0)) @ U.T) @ L.T
 
 
 def _cross_norm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
