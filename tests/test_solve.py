@@ -237,6 +237,25 @@ def test_sign_posterior_is_the_two_hypothesis_mixture():
                                                P_o), want, rtol=1e-9)
 
 
+def _bench_frame_solved(hipparcos, db, seed, sensor, index, rate):
+    """Frame ``index`` of the LIS bench's stream ``seed`` ([seed, part, i]) at ``rate``
+    deg/s, rendered and solved: (identification, cross-boresight and roll errors (arcsec),
+    their stated 3-sigma bounds)."""
+    from starsmear.experiments.bench._common import frame_data
+    from starsmear.experiments.bench.lis import random_pointing
+
+    rng = np.random.default_rng(list(seed) + [index])
+    (ra, dec, roll), w = random_pointing(rng, rate)
+    sc = Scene.from_pointing(ra, dec, roll, sensor=sensor, exposure_s=T,
+                             motion=AngularMotion.constant(w), catalog=hipparcos)
+    fr = RenderFrame().run(frame_data(sensor, sc, rng)).frame
+    idt = solve_image(fr.pixels, sensor, exposure_s=T, db=db).ident
+    assert idt.solved
+    cb, rl = attitude_error_arcsec(idt.attitude, fr.attitude_mid)
+    sig = np.degrees(np.sqrt(np.diag(idt.cov_rad2))) * 3600
+    return idt, cb, rl, 3 * math.hypot(sig[0], sig[1]), 3 * sig[2]
+
+
 @pytest.mark.parametrize("index", [309, 575])
 def test_rolling_shutter_sign_of_a_hard_frame(hipparcos, db, index):
     """Two of the bench's 10 deg/s frames (seed 0) where the weighted SVD's residual chose
@@ -244,19 +263,8 @@ def test_rolling_shutter_sign_of_a_hard_frame(hipparcos, db, index):
     and 189", 4 and 10 sigma): compared under the same covariances, the true sign wins and
     the attitude is within 3 sigma (its roll below 60", well short of the wrong sign's;
     with the centroids refined across their streaks 4.6" and 47.2", sigma_z 19-24")."""
-    from starsmear.experiments.bench._common import frame_data
-    from starsmear.experiments.bench.lis import random_pointing
-
-    rng = np.random.default_rng([0, 4, index])
-    (ra, dec, roll), w = random_pointing(rng, 10.0)
-    sc = Scene.from_pointing(ra, dec, roll, sensor=SENSOR, exposure_s=T,
-                             motion=AngularMotion.constant(w), catalog=hipparcos)
-    fr = RenderFrame().run(frame_data(SENSOR, sc, rng)).frame
-    idt = solve_image(fr.pixels, SENSOR, exposure_s=T, db=db).ident
-    assert idt.solved
-    cb, rl = attitude_error_arcsec(idt.attitude, fr.attitude_mid)
-    sig = np.degrees(np.sqrt(np.diag(idt.cov_rad2))) * 3600
-    assert cb <= 3 * math.hypot(sig[0], sig[1]) and rl <= 3 * sig[2]
+    _, cb, rl, cb3, rl3 = _bench_frame_solved(hipparcos, db, (0, 4), SENSOR, index, 10.0)
+    assert cb <= cb3 and rl <= rl3
     assert rl < 60.0, rl
 
 
@@ -268,20 +276,11 @@ def test_attitude_right_only_about_a_compact_pattern_is_refused(hipparcos, db):
     attitude matched 10 of the 68 verification stars it put on the detector (a correct one
     matches 0.58-1.0 of them): it is refused and the search goes on to a correct solution
     (cross-boresight and roll within 3 sigma)."""
-    from starsmear.experiments.bench._common import frame_data
-    from starsmear.experiments.bench.lis import HOSTILE, random_pointing
+    from starsmear.experiments.bench.lis import HOSTILE
 
     hs = dataclasses.replace(SENSOR, **HOSTILE)
-    rng = np.random.default_rng([2, 99, 400])
-    (ra, dec, roll), w = random_pointing(rng, 10.0)
-    sc = Scene.from_pointing(ra, dec, roll, sensor=hs, exposure_s=T,
-                             motion=AngularMotion.constant(w), catalog=hipparcos)
-    fr = RenderFrame().run(frame_data(hs, sc, rng)).frame
-    idt = solve_image(fr.pixels, hs, exposure_s=T, db=db).ident
-    assert idt.solved
-    cb, rl = attitude_error_arcsec(idt.attitude, fr.attitude_mid)
-    sig = np.degrees(np.sqrt(np.diag(idt.cov_rad2))) * 3600
-    assert cb <= 3 * math.hypot(sig[0], sig[1]) and rl <= 3 * sig[2], (cb, rl, sig)
+    idt, cb, rl, cb3, rl3 = _bench_frame_solved(hipparcos, db, (2, 99), hs, 400, 10.0)
+    assert cb <= cb3 and rl <= rl3, (cb, rl, cb3, rl3)
     assert len(idt.ids) >= 0.3 * 68
 
 
