@@ -25,7 +25,7 @@ sigma) and a :class:`extract.patterns.PatternDatabase`:
 5. Refinement: all detections matched to the verification stars again with the
    attitude, weighted Wahba, twice (:func:`weighted_attitude`).  The refined attitude
    must match at least ``min_complete`` of the verification stars it puts on the
-   detector, else the search goes on: an attitude right about a compact pattern and
+   detector (of the detections, if there are fewer), else the search goes on: an attitude right about a compact pattern and
    wrong in roll matches the pattern's neighbours (which the binomial test counts as
    chance matches) and little else.
 
@@ -65,8 +65,8 @@ class IdentifyConfig:
     match_px : verification match radius (px)
     p_max : largest false-match probability accepted
     min_matched : fewest verified stars (the pattern's four included)
-    min_complete : fewest of the verification stars that the refined attitude puts on the
-        detector that must be matched (a fraction)
+    min_complete : fewest matches of the refined attitude, as a fraction of what it could
+        match: the verification stars it puts on the detector, or the detections if fewer
     max_candidates : candidate patterns verified at most (then: no solution)
     max_scale_error : a solution whose stars' plate scale differs from the camera's by more
         (and by more than 5 sigma) is refused: the image is not of this FOV
@@ -388,13 +388,14 @@ def _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius, p, t
         if len(dj) < 4:
             break
         det, ids = dj, db.verify_ids[vi]
-    if len(dj) < cfg.min_complete * nv:
+    if len(dj) < cfg.min_complete * min(nv, n):
         # the pattern's neighbours match, the rest of the field does not: an attitude right
         # about the pattern and wrong in roll (a compact pattern, pinned by one far chance
-        # match); a correct one matches 0.58-1.0 of them (bench frames, 0-10 deg/s)
+        # match); a correct one matches 0.58-1.0 of the stars it puts on the detector (bench
+        # frames, 0-10 deg/s); of an image with fewer detections, at most all of those
         return Identification(solved=False, p_false=p, n_candidates=trials,
                               reason=f"{_INCOMPLETE} {len(dj)} of the {nv} catalog stars it "
-                              "puts on the detector")
+                              f"puts on the detector ({n} detections)")
     C, P, rms = weighted_attitude(b_all[det], ref_of(ids), sig[det], xy=xy[det],
                                   cov_px=None if cov_px is None else cov_px[det], sensor=sensor,
                                   along=None if along is None else along[det])

@@ -237,10 +237,9 @@ def test_sign_posterior_is_the_two_hypothesis_mixture():
                                                P_o), want, rtol=1e-9)
 
 
-def _bench_frame_solved(hipparcos, db, seed, sensor, index, rate):
+def _bench_frame(hipparcos, seed, sensor, index, rate):
     """Frame ``index`` of the LIS bench's stream ``seed`` ([seed, part, i]) at ``rate``
-    deg/s, rendered and solved: (identification, cross-boresight and roll errors (arcsec),
-    their stated 3-sigma bounds)."""
+    deg/s, rendered."""
     from starsmear.experiments.bench._common import frame_data
     from starsmear.experiments.bench.lis import random_pointing
 
@@ -248,7 +247,13 @@ def _bench_frame_solved(hipparcos, db, seed, sensor, index, rate):
     (ra, dec, roll), w = random_pointing(rng, rate)
     sc = Scene.from_pointing(ra, dec, roll, sensor=sensor, exposure_s=T,
                              motion=AngularMotion.constant(w), catalog=hipparcos)
-    fr = RenderFrame().run(frame_data(sensor, sc, rng)).frame
+    return RenderFrame().run(frame_data(sensor, sc, rng)).frame
+
+
+def _bench_frame_solved(hipparcos, db, seed, sensor, index, rate):
+    """:func:`_bench_frame` solved: (identification, cross-boresight and roll errors
+    (arcsec), their stated 3-sigma bounds)."""
+    fr = _bench_frame(hipparcos, seed, sensor, index, rate)
     idt = solve_image(fr.pixels, sensor, exposure_s=T, db=db).ident
     assert idt.solved
     cb, rl = attitude_error_arcsec(idt.attitude, fr.attitude_mid)
@@ -282,6 +287,23 @@ def test_attitude_right_only_about_a_compact_pattern_is_refused(hipparcos, db):
     idt, cb, rl, cb3, rl3 = _bench_frame_solved(hipparcos, db, (2, 99), hs, 400, 10.0)
     assert cb <= cb3 and rl <= rl3, (cb, rl, cb3, rl3)
     assert len(idt.ids) >= 0.3 * 68
+
+
+def test_a_shallow_image_is_still_solved(hipparcos, db):
+    """The completeness rule counts what an image could match: with only its 15 brightest
+    detections kept (a shallow camera; 30 % of the ~70 verification stars on the detector
+    would be 21), a 3 deg/s bench frame is identified, its attitude within 0.01 deg."""
+    from starsmear.extract.identify import identify
+
+    fr = _bench_frame(hipparcos, (0, 2), SENSOR, 7, 3.0)
+    sol = solve_image(fr.pixels, SENSOR, exposure_s=T, db=db)
+    det = sol.detections
+    top = np.argsort(-det["flux"])[:15]
+    shallow = identify(det["x"][top], det["y"][top], det["flux"][top], sol.sigma_px[top], SENSOR,
+                       db)
+    assert shallow.solved, shallow.reason
+    assert len(shallow.ids) < 0.3 * 60
+    assert max(attitude_error_arcsec(shallow.attitude, fr.attitude_mid)) < 36.0
 
 
 def _spikes_reference(img, level, excess_min, frac):
