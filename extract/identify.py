@@ -25,9 +25,9 @@ sigma) and a :class:`extract.patterns.PatternDatabase`:
 5. Refinement: all detections matched to the verification stars again with the
    attitude, weighted Wahba, twice (:func:`weighted_attitude`).  The refined attitude
    must match at least ``min_complete`` of the verification stars it puts on the
-   detector (of the detections, if there are fewer), else the search goes on: an attitude right about a compact pattern and
-   wrong in roll matches the pattern's neighbours (which the binomial test counts as
-   chance matches) and little else.
+   detector (of the detections, if there are fewer), else the search goes on: an
+   attitude right about a compact pattern and wrong in roll matches the pattern's
+   neighbours (which the binomial test counts as chance matches) and little else.
 
 The attitude covariance (rad^2, about the sensor axes) is Shuster's
 P = (sum_i w_i (I - b_i b_i^T))^-1 with w_i = 1 / sigma_i^2 (the centroid
@@ -334,9 +334,9 @@ def identify(x: np.ndarray, y: np.ndarray, brightness: np.ndarray, sigma_px: np.
                 ids = np.concatenate([pat_ids, db.verify_ids[vi]])
                 found = _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius,
                                 p, trials, catalog_u, np.stack([x, y], axis=1), cov_px, along)
-                if found.solved or not found.reason.startswith(_INCOMPLETE):
+                if isinstance(found, Identification):
                     return found
-                incomplete = found.reason    # locally right, globally wrong: search on
+                incomplete = found           # locally right, globally wrong: search on
             if trials >= cfg.max_candidates or time.perf_counter() - t0 > t_lim:
                 return Identification(solved=False, p_false=best_p, n_candidates=trials,
                                       reason=f"no verified match in {trials} candidates")
@@ -364,13 +364,11 @@ def _plate_scale(C, body, ref, sensor) -> tuple[float, float]:
     return float(np.sum(ri * rc)) / den, 1.0 / math.sqrt(den)
 
 
-#: the start of the reason of a refined attitude that matches too few of its stars
-_INCOMPLETE = "the best attitude matches only"
-
-
 def _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius, p, trials,
-            catalog_u, xy, cov_px, along) -> Identification:
-    """Weighted attitude of the matched stars; all detections matched again, twice."""
+            catalog_u, xy, cov_px, along) -> Identification | str:
+    """Weighted attitude of the matched stars; all detections matched again, twice.  A
+    refined attitude that matches too few of its stars (``min_complete``) is not an answer:
+    the reason (a str) is returned instead, and the search goes on."""
     pix = 1.0 / sensor.focal_length_px
     sig = np.asarray(sigma_px, float) * pix
 
@@ -393,9 +391,8 @@ def _refine(C, det, ids, b_all, sigma_px, db, sensor, tree, n, cfg, radius, p, t
         # about the pattern and wrong in roll (a compact pattern, pinned by one far chance
         # match); a correct one matches 0.58-1.0 of the stars it puts on the detector (bench
         # frames, 0-10 deg/s); of an image with fewer detections, at most all of those
-        return Identification(solved=False, p_false=p, n_candidates=trials,
-                              reason=f"{_INCOMPLETE} {len(dj)} of the {nv} catalog stars it "
-                              f"puts on the detector ({n} detections)")
+        return (f"the best attitude matches only {len(dj)} of the {nv} catalog stars it "
+                f"puts on the detector ({n} detections)")
     C, P, rms = weighted_attitude(b_all[det], ref_of(ids), sig[det], xy=xy[det],
                                   cov_px=None if cov_px is None else cov_px[det], sensor=sensor,
                                   along=None if along is None else along[det])

@@ -240,12 +240,12 @@ PAIR_MARGIN = 0.8
 
 
 def _pair_start(J: np.ndarray, m: np.ndarray, wt: np.ndarray, outlier_px: float,
-                top: int = 12) -> list[tuple[np.ndarray, np.ndarray]]:
+                top: int = 12) -> tuple[np.ndarray, np.ndarray] | None:
     """The rate, of those that fit two of the ``top`` first blobs in the least-squares sense
     (4 equations, 3 unknowns, both relative signs), that the blobs agree with best (the
     lowest truncated cost of the IRLS), and the blobs within ``outlier_px`` of it: a
     consensus start (RANSAC over every pair; compiled:
-    :func:`extract._fit_kernels.pair_consensus`); [] if there is none."""
+    :func:`extract._fit_kernels.pair_consensus`); None if there is none."""
     from ._fit_kernels import pair_consensus
 
     J = np.ascontiguousarray(J, dtype=float)
@@ -253,10 +253,10 @@ def _pair_start(J: np.ndarray, m: np.ndarray, wt: np.ndarray, outlier_px: float,
     w, _, found = pair_consensus(J, m, np.ascontiguousarray(wt, dtype=float),
                                  float(outlier_px), int(top))
     if not found:
-        return []
+        return None
     p = J @ w
     e = np.minimum(np.linalg.norm(m - p, axis=1), np.linalg.norm(m + p, axis=1))
-    return [(w, e <= outlier_px)]
+    return w, e <= outlier_px
 
 
 def estimate_streak_field(image: np.ndarray, sensor: Sensor, exposure_s: float, *,
@@ -327,8 +327,9 @@ def estimate_streak_field(image: np.ndarray, sensor: Sensor, exposure_s: float, 
     # pair of bright blobs, its IRLS scaled by the blobs that agree with it, replaces
     # theirs when its cost is clearly lower (by PAIR_MARGIN; where the two are close, as
     # for the random moments of round spots, the answer stays that of the starts above)
-    for w0, keep0 in _pair_start(J, m, wt, outlier_px):
-        w, keep, cost = _fit(J, m, wt, w0, outlier_px, keep0=keep0)
+    start = _pair_start(J, m, wt, outlier_px)
+    if start is not None:
+        w, keep, cost = _fit(J, m, wt, start[0], outlier_px, keep0=start[1])
         if cost < PAIR_MARGIN * best[2]:
             best = (w, keep, cost)
     w, keep, _ = best
