@@ -425,12 +425,18 @@ def path_lengths(x_px: np.ndarray, y_px: np.ndarray) -> np.ndarray:
 
 @njit(cache=True, fastmath=False)
 def _path_lengths(x, y, out):
+    # a path's segments first (their square roots vectorise), then their sum in order:
+    # the very additions of the one-loop form, ~2x faster
+    seg = np.empty(max(0, x.shape[1] - 1))
     for i in range(x.shape[0]):
+        xi, yi = x[i], y[i]
+        for k in range(seg.shape[0]):
+            dx = xi[k + 1] - xi[k]
+            dy = yi[k + 1] - yi[k]
+            seg[k] = math.sqrt(dx * dx + dy * dy)
         s = 0.0
-        for k in range(1, x.shape[1]):
-            dx = x[i, k] - x[i, k - 1]
-            dy = y[i, k] - y[i, k - 1]
-            s += math.sqrt(dx * dx + dy * dy)
+        for k in range(seg.shape[0]):
+            s += seg[k]
         out[i] = s
 
 
