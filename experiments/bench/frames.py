@@ -178,7 +178,7 @@ def run_section(opts: BenchOptions, sensor) -> list[Table]:
             span += f"; over {long_[0]} → {LONG} frames {_pair_span(ours, long_)}"
         notes.append(span + ".")
     if long_:
-        notes.append(f"Columns 10 → {LONG}: the same slope over {LONG - sizes[0]} frames, "
+        notes.append(f"Columns {sizes[0]} → {LONG}: the same slope over {LONG - sizes[0]} frames, "
                      f"(t{LONG} - t{sizes[0]}) / {LONG - sizes[0]} (wall; its start-up "
                      f"noise is spread over {(LONG - sizes[0]) // (SIZES[1] - SIZES[0])}× "
                      "more frames).")
