@@ -132,3 +132,29 @@ def test_frames_section_finds_lost_by_env_or_says_absent(tmp_path, monkeypatch):
     assert math.radians(fov) == pytest.approx(
         2 * math.atan(s.width_px / 2 / s.focal_length_px), rel=1e-6)
     assert cmd[cmd.index("--generate") + 1] == "10"
+
+
+def test_frames_slopes_recover_a_known_cost_per_frame():
+    """The bench's slopes on synthetic run times t = start-up + K c: both the 40-frame and
+    the 240-frame slope give c, and the spread of single pairs shows the start-up's noise
+    divided by the frames between the two sizes."""
+    from starsmear.experiments.bench.frames import LONG, SIZES, _pair_span, _slope
+
+    c, start = 0.012, 2.0
+    jitter = [0.0, 0.2, -0.1]  # start-up noise of each repeat's runs (s)
+    runs = {k: [(start + j + k * c, start + j + k * c) for j in jitter] for k in (*SIZES, LONG)}
+    for sizes in (SIZES, (SIZES[0], LONG)):
+        for j in (0, 1):
+            assert _slope(runs, j, sizes)[2] == pytest.approx(c, rel=1e-12)
+    # each repeat's pair shares its start-up here: every pair gives c exactly
+    assert _pair_span(runs, SIZES) == "12.0 to 12.0"
+    # a start-up that differs by 0.2 s between the two runs of one pair moves its slope by
+    # 0.2 / 40 s a frame over 10 -> 50 frames and 0.2 / 240 over 10 -> 250
+    runs[SIZES[1]][0] = (runs[SIZES[1]][0][0] + 0.2,) * 2
+    runs[LONG][0] = (runs[LONG][0][0] + 0.2,) * 2
+    assert _pair_span(runs, SIZES) == f"12.0 to {1e3 * (c + 0.2 / 40):.1f}"
+    assert _pair_span(runs, (SIZES[0], LONG)) == f"12.0 to {1e3 * (c + 0.2 / 240):.1f}"
+    # the slopes are of the medians: the first repeat's 50- and 250-frame runs are now 0.2 s
+    # later, so their medians are (start-up noise 0.2, 0.2, -0.1), the 10-frame runs' not
+    assert _slope(runs, 0)[2] == pytest.approx(c + 0.2 / 40, rel=1e-9)
+    assert _slope(runs, 0, (SIZES[0], LONG))[2] == pytest.approx(c + 0.2 / 240, rel=1e-9)
