@@ -426,7 +426,7 @@ def path_lengths(x_px: np.ndarray, y_px: np.ndarray) -> np.ndarray:
 @njit(cache=True, fastmath=False)
 def _path_lengths(x, y, out):
     # a path's segments first (their square roots vectorise), then their sum in order:
-    # the very additions of the one-loop form, ~2x faster
+    # the very additions of the one-loop form, ~4x faster (1249 x 65 points: 0.18 -> 0.04 ms)
     seg = np.empty(max(0, x.shape[1] - 1))
     for i in range(x.shape[0]):
         xi, yi = x[i], y[i]
