@@ -62,10 +62,8 @@ def record(sol, sensor, *, exposure_known: bool, rate=None, attitude=None) -> di
     ``rate``: the refined rate (:func:`extract.rate.rate_from_solution`), else the
     blind streak field's; ``attitude``: the rolling shutter's skew-corrected one.
     """
-    from scipy.spatial.transform import Rotation
-
     from ..extract.lis import sensor_fov_deg
-    from ..sim.attitude import radec_roll_from_attitude
+    from ..sim.attitude import quaternion_from_attitude, radec_roll_from_attitude
 
     idt, sf = sol.ident, sol.field
     f = sensor.focal_length_px
@@ -78,7 +76,7 @@ def record(sol, sensor, *, exposure_known: bool, rate=None, attitude=None) -> di
     if idt.solved:
         ra, dec, roll = radec_roll_from_attitude(C)
         sig = np.degrees(np.sqrt(np.clip(np.diag(idt.cov_rad2), 0, None))) * 3600.0
-        q = Rotation.from_matrix(C).as_quat()   # (x, y, z, w)
+        q = quaternion_from_attitude(C)   # (x, y, z, w)
         out.update(ra_deg=round(math.degrees(ra) % 360.0, 8), dec_deg=round(math.degrees(dec), 8),
                    roll_deg=round(math.degrees(roll) % 360.0, 6),
                    quaternion_icrs_to_sensor=[round(float(v), 10) for v in q],

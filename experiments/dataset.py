@@ -24,7 +24,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -122,28 +121,12 @@ def index_path(output: str | Path) -> Path:
 
 
 def _quaternion(C: np.ndarray) -> np.ndarray:
-    """(w, x, y, z) of the rotation matrix ``C`` (s = C u), w >= 0.
+    """(w, x, y, z) of the rotation matrix ``C`` (s = C u), w >= 0
+    (:func:`sim.attitude.quaternion_from_attitude`, scipy's bits in ~2 us: in the loop of
+    :func:`render_chunk` scipy's call ran cache-cold, ~0.2 ms a frame)."""
+    from ..sim.attitude import quaternion_from_attitude
 
-    Shepperd's choice of the largest of the diagonal and the trace, in Python floats: the
-    operations of scipy's ``Rotation.from_matrix(C).as_quat()`` for an orthogonal matrix,
-    and its bits (tests/test_dataset.py compares), in 2 us instead of its 27 us (~0.2 ms
-    a frame in the loop of :func:`render_chunk`, where the calls run cache-cold)."""
-    m = np.asarray(C, dtype=float).tolist()
-    tr = m[0][0] + m[1][1] + m[2][2]
-    dec = (m[0][0], m[1][1], m[2][2], tr)
-    ch = max(range(4), key=lambda i: (dec[i], -i))       # the first of equal ones
-    q = [0.0, 0.0, 0.0, 0.0]                             # x, y, z, w
-    if ch != 3:
-        i = ch
-        j, k = (i + 1) % 3, (i + 2) % 3
-        q[i] = 1 - tr + 2 * m[i][i]
-        q[j] = m[j][i] + m[i][j]
-        q[k] = m[k][i] + m[i][k]
-        q[3] = m[k][j] - m[j][k]
-    else:
-        q = [m[2][1] - m[1][2], m[0][2] - m[2][0], m[1][0] - m[0][1], 1 + tr]
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    x, y, z, w = (v / n for v in q)
+    x, y, z, w = quaternion_from_attitude(C)
     out = np.array([w, x, y, z])
     return -out if w < 0 else out
 

@@ -32,6 +32,7 @@ __all__ = [
     "AngularMotion",
     "attitude_from_radec_roll",
     "radec_roll_from_attitude",
+    "quaternion_from_attitude",
     "propagate",
 ]
 
@@ -63,6 +64,31 @@ def attitude_from_radec_roll(ra_rad: float, dec_rad: float, roll_rad: float = 0.
     x = cr * x0 + sr * y0
     y = -sr * x0 + cr * y0
     return np.vstack([x, y, boresight])
+
+
+def quaternion_from_attitude(C: np.ndarray) -> tuple[float, float, float, float]:
+    """(x, y, z, w), scalar last, of the rotation matrix ``C`` (s = C u): scipy's
+    ``Rotation.from_matrix(C).as_quat()`` for an orthogonal matrix, its operations and bits
+    (tests/test_dataset.py compares), in ~2 us instead of its ~27 us.
+
+    Shepperd's choice of the largest of the diagonal and the trace, in Python floats."""
+    m = np.asarray(C, dtype=float).tolist()
+    tr = m[0][0] + m[1][1] + m[2][2]
+    dec = (m[0][0], m[1][1], m[2][2], tr)
+    ch = max(range(4), key=lambda i: (dec[i], -i))       # the first of equal ones
+    q = [0.0, 0.0, 0.0, 0.0]                             # x, y, z, w
+    if ch != 3:
+        i = ch
+        j, k = (i + 1) % 3, (i + 2) % 3
+        q[i] = 1 - tr + 2 * m[i][i]
+        q[j] = m[j][i] + m[i][j]
+        q[k] = m[k][i] + m[i][k]
+        q[3] = m[k][j] - m[j][k]
+    else:
+        q = [m[2][1] - m[1][2], m[0][2] - m[2][0], m[1][0] - m[0][1], 1 + tr]
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    x, y, z, w = (v / n for v in q)
+    return x, y, z, w
 
 
 def radec_roll_from_attitude(C: np.ndarray) -> tuple[float, float, float]:

@@ -186,14 +186,13 @@ def run_section(opts: BenchOptions, sensor) -> list[Table]:
         l10, l50, ls = _slope(theirs, 0)
         _, _, lcs = _slope(theirs, 1)
         ll = _slope(theirs, 0, long_)[2] if long_ else None
+        lcl = _slope(theirs, 1, long_)[2] if long_ else None
         rows.append((f"LOST `pipeline --generate K` ({lost})", l10, l50, 1e3 * ls, 1e3 * lcs,
-                     ls / slope, ms(ll), ms(_slope(theirs, 1, long_)[2]) if long_ else None,
-                     ll / wl if long_ else None))
+                     ls / slope, ms(ll), ms(lcl), ll / wl if long_ else None))
         note = (f"Per frame, ours end to end is {ls / slope:.2f}× faster than LOST's "
                 f"generator in wall time, {lcs / cslope:.2f}× in CPU time; the kernel "
                 f"alone {ls / t_kernel:.2f}× (wall), {lcs / c_kernel:.2f}× (CPU).")
         if long_:
-            lcl = _slope(theirs, 1, long_)[2]
             note += (f" Over {long_[0]} → {LONG} frames: {ll / wl:.2f}× (wall), "
                      f"{lcl / cl:.2f}× (CPU).")
         notes.append(note)
