@@ -187,9 +187,16 @@ def window_pairs(uT, Cs, cam, flux, org, N, pad, slack, sigma, negligible):
     """
     n = uT.shape[1]
     K = Cs.shape[0]
-    m = org.shape[0]
     xT, yT = np.empty((K, n)), np.empty((K, n))
     rotated_pixels(uT, Cs, cam, xT, yT)
+    return pairs_at(xT, yT, flux, org, N, pad, slack, sigma, negligible)
+
+
+@njit(cache=True, fastmath=False)
+def pairs_at(xT, yT, flux, org, N, pad, slack, sigma, negligible):
+    """:func:`window_pairs` of given sub-step pixels ``xT, yT`` (K, n) (returned as they are)."""
+    K, n = xT.shape
+    m = org.shape[0]
     xlo, xhi = xT[0].copy(), xT[0].copy()
     ylo, yhi = yT[0].copy(), yT[0].copy()
     bad = np.zeros(n)  # NaN for a star with a non-finite pixel
@@ -276,7 +283,8 @@ def _profiles(g, d, n, npx, val, slope, L, J, scale, o, t):
 
 
 @njit(cache=True, fastmath=False)
-def draw_pairs(stack, xT, yT, box, org, wi, si, scale, val, slope, J, gxd, gyd, rw):
+def draw_pairs(stack, xT, yT, box, org, wi, si, scale, val, slope, J, gxd, gyd, rw, wk, tref,
+               inv_T, row_time_s, cy_rows):
     """Add the spot of every (window, star) pair, in the star's box, into ``stack``.
 
     Parameters
@@ -302,6 +310,10 @@ def draw_pairs(stack, xT, yT, box, org, wi, si, scale, val, slope, J, gxd, gyd, 
         rows, used instead of the tables when given (p > 0).
     rw : (m, K, N) float64
         Rolling shutter: weight of sub-step k in each window row (none: m = 0).
+    wk, tref, inv_T, row_time_s, cy_rows :
+        Gauss-Legendre nodes (``wk`` (K,) not empty): their weights, each star's
+        reference instant (n,), 1 / T and the row timing; the y profiles are multiplied
+        by the node weights of :func:`sim.smear.node_weights` (the same operations).
 
     Each pair's patch covers the part of the star's box in the window (nr
     rows, nc columns): the scaled y profiles (K, nr) and the x profiles
@@ -313,6 +325,7 @@ def draw_pairs(stack, xT, yT, box, org, wi, si, scale, val, slope, J, gxd, gyd, 
     p = wi.shape[0]
     direct = gxd.shape[0] > 0
     rolling = rw.shape[0] > 0
+    gauss = wk.shape[0] > 0
     L = val.shape[1]
     vf = val.reshape(-1)
     sf = slope.reshape(-1)
@@ -343,7 +356,18 @@ def draw_pairs(stack, xT, yT, box, org, wi, si, scale, val, slope, J, gxd, gyd, 
             for k in range(K):
                 d[k] = yT[k, s] - (fy + r0)
             _profiles(gy, d, K, nr, vf, sf, L, J, f, o, t)
-        if rolling:
+        if gauss:
+            for k in range(K):
+                wq = wk[k]
+                if row_time_s > 0 and (k == 0 or k == K - 1):
+                    sgn = -inv_T if k == 0 else inv_T
+                    for i in range(nr):
+                        dd = (np.float64(fy + r0 + i) - cy_rows) * row_time_s - tref[s]
+                        gy[k * nr + i] *= wq + sgn * dd
+                else:
+                    for i in range(nr):
+                        gy[k * nr + i] *= wq
+        elif rolling:
             for k in range(K):
                 for i in range(nr):
                     gy[k * nr + i] *= rw[w, k, r0 + i]

@@ -39,7 +39,7 @@ from .smear import (
     positions,
     positions_about,
     positions_each,
-    sample_paths,
+    smear_paths,
 )
 
 __all__ = ["render", "StarSignal", "star_signal", "star_truth", "normalize_rng"]
@@ -83,9 +83,7 @@ def star_signal(scene: Scene, sensor: Sensor, *, integrated: bool = True,
     rates = star_rates(scene, sensor, idx)
     u = stars.u_icrs[idx].reshape(-1, 3)
     tr = _row_time_s(sensor)
-    R = (sensor.height_px - 1) / 2 * tr
-    paths = sample_paths(u, scene.attitude, scene.motion, sensor, t_lo_s=-T / 2 - R,
-                         t_hi_s=T / 2 + R)
+    paths = smear_paths(u, scene.attitude, scene.motion, sensor, exposure_s=T)
     finite = np.all(np.isfinite(paths.x_px) & np.isfinite(paths.y_px), axis=1)
     if not np.all(finite):
         paths = paths.select(finite)

@@ -1,8 +1,11 @@
 """Smear along the true attitude path: sub-stepped star trajectories, drawn in batches.
 
-The exposure is cut into K equal sub-steps (midpoint rule) whose spacing on
-the detector is at most ``sigma / 4`` for the fastest-moving star of the
-frame (adaptive to the rate: a static frame has K = 1).  Every sub-step's
+The exposure is integrated over time at the nodes of :func:`smear_paths`: Gauss-Legendre
+nodes over each star's own exposure (:mod:`sim.quadrature`: ~1.3 per sigma of the
+frame's longest path, within 1e-6 of a spot's peak), or where that does not hold (a slow
+rolling shutter and a fast star) K equal sub-steps (midpoint rule) whose spacing on the
+detector is at most ``sigma / 4`` for the fastest-moving star of the frame (~1e-3 of
+the peak; :func:`sample_paths`).  Every node's
 star position comes from the propagated attitude (:func:`sim.attitude.propagate`,
 so boresight roll, angular acceleration and jitter are all included) and the
 camera model (:func:`sim.camera.project`); the pixel-integrated (or
@@ -14,10 +17,11 @@ evaluated directly for K <= 4, otherwise interpolated in tables of it
 (:func:`sim.profiles.profile_table`, also read by the window kernels).
 
 Rolling shutter (``row_time_s > 0``): row y integrates over
-[t_y - T/2, t_y + T/2] with t_y = (y - (H - 1)/2) * row_time_s.  The
-sub-steps then cover the whole read-out span, and each (sub-step, row) pair
-is weighted by the exact overlap of the sub-step with that row's window, so
-flux is conserved row by row.
+[t_y - T/2, t_y + T/2] with t_y = (y - (H - 1)/2) * row_time_s.  The Gauss-Legendre
+nodes are offsets from each star's own row time, and each row of its box corrects for
+its few rows' difference to first order (:func:`node_weights`); the midpoint sub-steps
+cover the whole read-out span, and each (sub-step, row) pair is weighted by the exact
+overlap of the sub-step with that row's window.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from .psf import pixel_gaussian
 from .sensor import Sensor
 
 __all__ = ["Paths", "positions", "positions_each", "positions_about", "sample_paths",
+           "smear_paths", "longest_path_px", "node_weights",
            "substep_times", "substep_count", "path_substeps", "boxes", "draw_paths", "accumulate",
            "on_detector_max", "path_lengths", "NSIGMA"]
 
@@ -50,19 +55,27 @@ _MAX_SUBSTEPS = 20_000
 class Paths:
     """Sub-step positions of n stars.
 
-    t_s : (K,) sub-step centre times (s from the frame's mid-exposure)
-    dt_s : sub-step duration
+    t_s : (K,) sub-step centre times (s from the frame's mid-exposure), or with ``w`` the
+        node offsets from each star's reference instant (:mod:`sim.quadrature`)
+    dt_s : sub-step duration (midpoint rule; unused with ``w``)
     x_px, y_px : (n, K) positions (NaN behind the camera)
+    w : (K,) Gauss-Legendre weights (fractions of the exposure; the two end nodes 0), or
+        None for the midpoint rule
+    t_ref_s : (n,) each star's reference instant (rolling shutter), or None (0)
     """
 
     t_s: np.ndarray
     dt_s: float
     x_px: np.ndarray
     y_px: np.ndarray
+    w: np.ndarray | None = None
+    t_ref_s: np.ndarray | None = None
 
     def select(self, keep) -> Paths:
         """The paths of the stars ``keep`` (a mask or indices)."""
-        return Paths(t_s=self.t_s, dt_s=self.dt_s, x_px=self.x_px[keep], y_px=self.y_px[keep])
+        ref = None if self.t_ref_s is None else self.t_ref_s[keep]
+        return Paths(t_s=self.t_s, dt_s=self.dt_s, x_px=self.x_px[keep], y_px=self.y_px[keep],
+                     w=self.w, t_ref_s=ref)
 
 
 def positions(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion, sensor: Sensor,
@@ -154,15 +167,24 @@ def substep_count(longest_px: float, sensor: Sensor, *, max_step_px: float | Non
 def path_substeps(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion, sensor: Sensor,
                   *, t_lo_s: float, t_hi_s: float, max_step_px: float | None = None) -> int:
     """K of :func:`sample_paths`: from the longest 33-point polyline of the stars' paths."""
+    longest = longest_path_px(u_icrs, C_mid, motion, sensor, t_lo_s=t_lo_s, t_hi_s=t_hi_s)
+    if longest is None:
+        return 1
+    return substep_count(longest, sensor, max_step_px=max_step_px)
+
+
+def longest_path_px(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion,
+                    sensor: Sensor, *, t_lo_s: float, t_hi_s: float) -> float | None:
+    """Length (px) of the longest 33-point polyline of the stars' paths over [t_lo_s,
+    t_hi_s]; None when nothing moves (no stars, no span or no rate)."""
     u = np.asarray(u_icrs, dtype=float).reshape(-1, 3)
     if not (t_hi_s > t_lo_s and len(u) and np.any(motion.omega(np.linspace(t_lo_s, t_hi_s, 9)))):
-        return 1
+        return None
     tc = np.linspace(t_lo_s, t_hi_s, 33)
     xc, yc = positions(u, C_mid, motion, sensor, tc)
     seg = path_lengths(xc, yc)
     seg = seg[np.isfinite(seg)]
-    longest = float(seg.max()) if seg.size else 0.0
-    return substep_count(longest, sensor, max_step_px=max_step_px)
+    return float(seg.max()) if seg.size else 0.0
 
 
 def substep_times(t_lo_s: float, t_hi_s: float, k: int) -> tuple[np.ndarray, float]:
@@ -202,6 +224,43 @@ def sample_paths(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion, s
     x, y = positions(u, C_mid, motion, sensor, t)
     log.debug("smear: %d stars, %d sub-steps", len(u), k)
     return Paths(t_s=t, dt_s=dt, x_px=x, y_px=y)
+
+
+def smear_paths(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion, sensor: Sensor,
+                *, exposure_s: float, longest_px: float | None = None) -> Paths:
+    """The stars' paths at the nodes of the frame's time quadrature (:mod:`sim.quadrature`).
+
+    Gauss-Legendre nodes over each star's own exposure (its reference instant: its row's
+    read-out time at mid-exposure with a rolling shutter) when :func:`use_gauss` holds,
+    else :func:`sample_paths`' midpoint sub-steps over the whole read-out span.
+    ``longest_px``: the longest path over that span (default :func:`longest_path_px`;
+    None or 0 for a static frame).
+    """
+    from .quadrature import gauss_nodes, use_gauss
+
+    u = np.asarray(u_icrs, dtype=float).reshape(-1, 3)
+    T = float(exposure_s)
+    tr = sensor.row_readout_us * 1e-6
+    R = (sensor.height_px - 1) / 2 * tr
+    if longest_px is None:
+        longest_px = longest_path_px(u, C_mid, motion, sensor, t_lo_s=-T / 2 - R,
+                                     t_hi_s=T / 2 + R)
+    L = float(longest_px or 0.0)
+    sigma = sensor.psf_sigma_px
+    if not use_gauss(L, sigma, T, tr):
+        k = substep_count(L, sensor) if L > 0 else 1
+        return sample_paths(u, C_mid, motion, sensor, t_lo_s=-T / 2 - R, t_hi_s=T / 2 + R,
+                            substeps=k)
+    q, w = gauss_nodes(L, sigma, T)
+    if tr > 0 and len(u):
+        _, y_mid = positions(u, C_mid, motion, sensor, np.zeros(1))
+        t_ref = np.where(np.isfinite(y_mid[:, 0]), (y_mid[:, 0] - sensor.cy_px) * tr, 0.0)
+        x, y = positions_about(u, C_mid, motion, sensor, t_ref, q)
+    else:
+        t_ref = None
+        x, y = positions(u, C_mid, motion, sensor, q)
+    log.debug("smear: %d stars, %d Gauss-Legendre nodes", len(u), len(q))
+    return Paths(t_s=q, dt_s=0.0, x_px=x, y_px=y, w=w, t_ref_s=t_ref)
 
 
 def _row_weights(rows: np.ndarray, t_s: np.ndarray, dt_s: float, *, exposure_s: float,
@@ -313,10 +372,15 @@ def draw_paths(paths: Paths, flux_e: np.ndarray, sigma_px: float, *, exposure_s:
     x0, y0, nx, ny = boxes(paths, sigma_px, nsigma=nsigma) if layout is None else layout
     patches = np.empty((n, ny, nx))
     rolling = row_time_s > 0
-    if rolling:
+    gauss = paths.w is not None
+    if rolling or gauss:
         scale = flux
     else:
         scale = flux * (paths.dt_s / exposure_s if exposure_s > 0 else 1.0 / K)
+    if gauss:
+        w = np.ascontiguousarray(paths.w, dtype=np.float64)
+        t_ref = np.zeros(n) if paths.t_ref_s is None else np.asarray(paths.t_ref_s, float)
+        inv_T = 1.0 / exposure_s if exposure_s > 0 else 0.0
     direct = K <= _DIRECT_MAX_SUBSTEPS
     if not direct:
         xv, xs = profile_table(sigma_px, nx, integrated=integrated)
@@ -327,10 +391,19 @@ def draw_paths(paths: Paths, flux_e: np.ndarray, sigma_px: float, *, exposure_s:
         if direct:
             gx = _direct_profiles(x[sl] - x0[sl, None], nx, sigma_px, integrated)
             gy = _direct_profiles(y[sl] - y0[sl, None], ny, sigma_px, integrated)
-            if rolling:
+            if gauss:
+                gy = gy * node_weights(w, t_ref[sl], y0[sl, None] + np.arange(ny)[None, :],
+                                       inv_T=inv_T, row_time_s=row_time_s, cy_rows=cy_rows)
+            elif rolling:
                 rows = y0[sl, None] + np.arange(ny)[None, :]
                 gy = gy * _row_weights(rows, paths.t_s, paths.dt_s, exposure_s=exposure_s,
                                        row_time_s=row_time_s, cy_rows=cy_rows)
+        elif gauss:  # tabulated profiles, times the node weights, in one compiled pass
+            m = sl.stop - sl.start
+            gx, gy = np.empty((m, K, nx)), np.empty((m, K, ny))
+            _gauss_profiles(xv, xs, yv, ys, np.ascontiguousarray(x[sl] - x0[sl, None]),
+                            np.ascontiguousarray(y[sl] - y0[sl, None]), w, t_ref[sl], inv_T,
+                            float(row_time_s), float(cy_rows), y0[sl], rolling, gx, gy)
         else:  # tabulated profiles, times the row weights, in one compiled pass
             m = sl.stop - sl.start
             gx, gy = np.empty((m, K, nx)), np.empty((m, K, ny))
@@ -379,6 +452,47 @@ def _weighted_profiles(xval, xslope, yval, yslope, dx, dy, t_s, half_dt, exposur
                     w[r] = _overlap(a_lo, a_hi, t_row[r], half_T, exposure_s)
                 for r in range(ny):
                     o[r] = o[r] * w[r]
+
+
+def node_weights(w: np.ndarray, t_ref: np.ndarray, rows: np.ndarray, *, inv_T: float,
+                 row_time_s: float, cy_rows: float) -> np.ndarray:
+    """Weight (n, K, ny) of Gauss-Legendre node k in each row of star i's box (``rows``
+    (n, ny) absolute): ``w[k]``, and with a rolling shutter the first-order correction of
+    the row's window, -delta / T on the first node and + delta / T on the last, delta =
+    (row - cy) row_time - t_ref[i] (:mod:`sim.quadrature`; the operations of
+    :func:`_gauss_profiles`)."""
+    rows = np.asarray(rows, dtype=np.float64)
+    out = np.broadcast_to(np.asarray(w, float)[None, :, None],
+                          (rows.shape[0], len(w), rows.shape[1])).copy()
+    if row_time_s > 0:
+        d = (rows - cy_rows) * row_time_s - np.asarray(t_ref, float)[:, None]
+        out[:, 0] = w[0] + (-inv_T) * d
+        out[:, -1] = w[-1] + inv_T * d
+    return out
+
+
+@njit(cache=True, fastmath=False)
+def _gauss_profiles(xval, xslope, yval, yslope, dx, dy, w, t_ref, inv_T, row_time_s, cy_rows,
+                    y0, rolling, gx, gy):
+    """Compiled, for :func:`draw_paths`: gx, gy (m, K, nx | ny) float64 = the profiles of
+    :func:`profiles` (float32, widened), gy times the node weights of
+    :func:`node_weights` (the same float64 operations)."""
+    m, K = dx.shape
+    ny = gy.shape[2]
+    for i in range(m):
+        for k in range(K):
+            table_row(xval, xslope, dx[i, k], gx[i, k])
+            o = gy[i, k]
+            table_row(yval, yslope, dy[i, k], o)
+            wk = w[k]
+            if rolling and (k == 0 or k == K - 1):
+                sgn = -inv_T if k == 0 else inv_T
+                for r in range(ny):
+                    d = (np.float64(y0[i] + r) - cy_rows) * row_time_s - t_ref[i]
+                    o[r] = o[r] * (wk + sgn * d)
+            else:
+                for r in range(ny):
+                    o[r] = o[r] * wk
 
 
 def on_detector_max(patches: np.ndarray, x0: np.ndarray, y0: np.ndarray, *, width: int,

@@ -6,8 +6,8 @@ N) or within half a pixel of the middle (even N):
 detector is **dropped** (every window has the same size; ``index`` says which
 requested centres were kept).
 
-Star signal: the same spot model as the full frame (the sub-stepped path of
-:func:`sim.smear.sample_paths`, the tabulated pixel-integrated profiles of
+Star signal: the same spot model as the full frame (the path at the time-quadrature
+nodes of :func:`sim.smear.smear_paths`, the tabulated pixel-integrated profiles of
 :mod:`sim.smear`), but evaluated only on the window pixels, by the compiled
 kernels of :mod:`sim._window_kernels`.  Every star whose path (ends and
 middle, grown by 6 sigma + 2 px) comes near a window is a candidate; its
@@ -16,7 +16,7 @@ sub-step pixels are those of :func:`sim.smear.positions`.  For every
 full frame) meets the window, each sub-step's x and y profiles are taken
 over the columns and rows of the box inside the window (the very numbers of
 the full frame's tables), and the pair's patch is ``sum_k gy_k (x) gx_k`` =
-one float64 matrix product.  The sub-step count K is the full frame's (the
+one float64 matrix product.  The nodes are the full frame's (from the
 longest path of all the scene's stars).  Differences from the crop of a full
 frame: rounding, and the far tails at more than 6 sigma from a star's path
 (< 3e-9 of its flux per pixel), which the window leaves out beyond the star's
@@ -54,6 +54,7 @@ from ._window_kernels import (
     draw_pairs,
     near_windows,
     origins_on_detector,
+    pairs_at,
     window_pairs,
 )
 from .attitude import propagate
@@ -62,6 +63,7 @@ from .detector import detector_chain
 from .frame import empty_truth
 from .noise import DetectorEffects
 from .profiles import profile_table, table_reach_px
+from .quadrature import use_gauss
 from .render import _truth, normalize_rng, on_detector_peak, star_rates
 from .scene import Scene, scene_sensor
 from .sensor import Sensor
@@ -72,7 +74,8 @@ from .smear import (
     _direct_profiles,
     _row_weights,
     draw_paths,
-    path_substeps,
+    longest_path_px,
+    smear_paths,
     substep_count,
     substep_times,
 )
@@ -150,12 +153,12 @@ def window_signal(scene: Scene, sensor: Sensor, org: np.ndarray, N: int, *,
     """Expected star electrons (m, N, N) float64 in the windows at ``org``, and the truth.
 
     Candidates: the stars whose path (ends and middle, +- 6 sigma + 2 px)
-    comes near a window.  Sub-steps: the K of the full frame (from the longest
-    path of *all* the scene's stars, so that a window is the crop of a full
+    comes near a window.  Time nodes: the full frame's (:func:`sim.smear.smear_paths` of
+    the longest path of *all* the scene's stars, so that a window is the crop of a full
     frame).  For a constant rate the path length is that of the start-middle-end
-    polyline (the paths are straight to ~1e-7, so K differs from the 33-point
-    rule of :func:`sim.smear.path_substeps` only if 1.05 L / step is that close
-    to a whole number); otherwise the 33-point rule itself.
+    polyline (the paths are straight to ~1e-7, so the node count differs from the
+    33-point rule of :func:`sim.smear.longest_path_px` only if the count's rule is that
+    close to a whole number); otherwise the 33-point rule itself.
     The truth is returned as a function (evaluated by :class:`WindowStack` on
     first access).
     """
@@ -178,21 +181,34 @@ def window_signal(scene: Scene, sensor: Sensor, org: np.ndarray, N: int, *,
                                  sensor.width_px, sensor.height_px, _CELL_PX)
     if not len(cand):
         return stack, empty_truth
-    if motion.is_constant:
-        K = substep_count(longest, sensor)
-    else:
-        K = path_substeps(st.u_icrs, scene.attitude, motion, sensor, t_lo_s=t_lo, t_hi_s=t_hi)
+    if not motion.is_constant:
+        longest = longest_path_px(st.u_icrs, scene.attitude, motion, sensor, t_lo_s=t_lo,
+                                  t_hi_s=t_hi) or 0.0
     u = st.u_icrs[cand]
-    t_s, dt_s = substep_times(t_lo, t_hi, K)
     flux = star_rates(scene, sensor, cand) * T
-    # each star's own box, as in the full frame: +-6 sigma around its sub-step centres
-    xT, yT, box, wi, si, touch = window_pairs(
-        np.ascontiguousarray(u.T), propagate(scene.attitude, motion, t_s), cam, flux, org, N,
-        NSIGMA * sigma, 0.5 if integrated else 1.0, sigma, NEGLIGIBLE_E)
+    # the full frame's time quadrature (sim.smear.smear_paths) from the same longest path
+    gauss = use_gauss(longest, sigma, T, tr)
+    if gauss:
+        paths = smear_paths(u, scene.attitude, motion, sensor, exposure_s=T, longest_px=longest)
+        t_s, dt_s, wk, tref = paths.t_s, 0.0, paths.w, paths.t_ref_s
+        if tref is None:
+            tref = np.zeros(len(u))
+        # each star's own box, as in the full frame: +-6 sigma around its nodes
+        xT, yT, box, wi, si, touch = pairs_at(
+            np.ascontiguousarray(paths.x_px.T), np.ascontiguousarray(paths.y_px.T), flux, org,
+            N, NSIGMA * sigma, 0.5 if integrated else 1.0, sigma, NEGLIGIBLE_E)
+    else:
+        K = substep_count(longest, sensor) if longest > 0 else 1
+        t_s, dt_s = substep_times(t_lo, t_hi, K)
+        wk, tref = None, None
+        xT, yT, box, wi, si, touch = window_pairs(
+            np.ascontiguousarray(u.T), propagate(scene.attitude, motion, t_s), cam, flux, org,
+            N, NSIGMA * sigma, 0.5 if integrated else 1.0, sigma, NEGLIGIBLE_E)
 
     def truth() -> np.ndarray:
         t = np.flatnonzero(touch)
-        sub = Paths(t_s=t_s, dt_s=dt_s, x_px=xT[:, t].T, y_px=yT[:, t].T)
+        sub = Paths(t_s=t_s, dt_s=dt_s, x_px=xT[:, t].T, y_px=yT[:, t].T, w=wk,
+                    t_ref_s=None if tref is None else tref[t])
         patches, px0, py0 = draw_paths(sub, flux[t], sigma, exposure_s=T,
                                        integrated=integrated, row_time_s=tr,
                                        cy_rows=sensor.cy_px)
@@ -202,14 +218,15 @@ def window_signal(scene: Scene, sensor: Sensor, org: np.ndarray, N: int, *,
 
     if len(wi):
         _draw(stack, xT, yT, box, flux, wi, si, org, t_s=t_s, dt_s=dt_s, sigma=sigma,
-              exposure_s=T, integrated=integrated, row_time_s=tr, cy_rows=sensor.cy_px)
+              exposure_s=T, integrated=integrated, row_time_s=tr, cy_rows=sensor.cy_px,
+              w=wk, t_ref=tref)
     return stack, truth
 
 
 def _draw(stack: np.ndarray, xT: np.ndarray, yT: np.ndarray, box: np.ndarray, flux: np.ndarray,
           wi: np.ndarray, si: np.ndarray, org: np.ndarray, *, t_s: np.ndarray, dt_s: float,
           sigma: float, exposure_s: float, integrated: bool, row_time_s: float,
-          cy_rows: float) -> None:
+          cy_rows: float, w: np.ndarray | None = None, t_ref: np.ndarray | None = None) -> None:
     """Add into the windows ``wi`` of ``stack`` the spots of their stars ``si`` in their ``box``.
 
     ``xT, yT`` (K, n): the stars' sub-step pixels at times ``t_s`` (steps of
@@ -221,7 +238,11 @@ def _draw(stack: np.ndarray, xT: np.ndarray, yT: np.ndarray, box: np.ndarray, fl
     """
     K = len(t_s)
     N = stack.shape[1]
-    if row_time_s > 0:
+    gauss = w is not None
+    if gauss:  # Gauss-Legendre nodes: their weights (and the rows' corrections) in the kernel
+        scale = flux
+        rw = np.empty((0, K, N))
+    elif row_time_s > 0:
         scale = flux
         rw = _row_weights(org[:, 1, None] + np.arange(N), t_s, dt_s, exposure_s=exposure_s,
                           row_time_s=row_time_s, cy_rows=cy_rows)
@@ -235,4 +256,8 @@ def _draw(stack: np.ndarray, xT: np.ndarray, yT: np.ndarray, box: np.ndarray, fl
         gxd = gyd = np.empty((0, K, N))
     J = table_reach_px(sigma)
     val, slope = profile_table(sigma, J + N + 1, integrated=integrated)
-    draw_pairs(stack, xT, yT, box, org, wi, si, scale, val, slope, J, gxd, gyd, rw)
+    wk = np.ascontiguousarray(w, dtype=np.float64) if gauss else np.empty(0)
+    tref = np.ascontiguousarray(t_ref, dtype=np.float64) if gauss else np.empty(0)
+    inv_T = 1.0 / exposure_s if exposure_s > 0 else 0.0
+    draw_pairs(stack, xT, yT, box, org, wi, si, scale, val, slope, J, gxd, gyd, rw, wk, tref,
+               inv_T, float(row_time_s), float(cy_rows))

@@ -11,7 +11,16 @@ from starsmear.sim.psf import pixel_gaussian
 from starsmear.sim.render import render
 from starsmear.sim.scene import Scene
 from starsmear.sim.sensor import Sensor
-from starsmear.sim.smear import NSIGMA, Paths, accumulate, draw_paths, sample_paths
+from starsmear.sim.smear import (
+    NSIGMA,
+    Paths,
+    accumulate,
+    boxes,
+    draw_paths,
+    positions,
+    sample_paths,
+    smear_paths,
+)
 
 SIGMA = Sensor().psf_sigma_px
 
@@ -89,6 +98,60 @@ def test_draw_paths_within_1e6_of_each_peak_of_direct_evaluation(rate_deg, row_u
         assert np.all(np.abs(got - ref).max(axis=(1, 2)) <= 1e-6 * peak)
         if integrated and row_us == 0:
             np.testing.assert_allclose(got.sum((1, 2)), flux, rtol=1e-6)
+
+
+def exact_rows(sc, s, flux, x0, y0, nx, ny, nodes=400):
+    """Each row's own integral over its read-out window [t_y - T/2, t_y + T/2], by 400
+    Gauss-Legendre nodes per row (converged: ~1e-12) of the direct spot model; rows off
+    the detector are left at 0."""
+    T, tr = sc.exposure_s, s.row_readout_us * 1e-6
+    xg, wg = np.polynomial.legendre.leggauss(nodes)
+    out = np.zeros((len(flux), ny, nx))
+    for i in range(len(flux)):
+        for r in range(ny):
+            row = y0[i] + r
+            if not 0 <= row < s.height_px:
+                continue
+            t = (row - s.cy_px) * tr + xg * T / 2
+            X, Y = positions(sc.stars.u_icrs[i:i + 1], sc.attitude, sc.motion, s, t)
+            gx = direct_profiles(X - x0[i], nx, s.psf_sigma_px, True)[0]
+            gy = direct_profiles(Y - row, 1, s.psf_sigma_px, True)[0][:, 0]
+            out[i, r] = flux[i] * (wg / 2 * gy) @ gx
+    return out
+
+
+@pytest.mark.parametrize("rate_deg,row_us,tol", [([3.0, 0.0, 0.0], 2.0, 1e-6),
+                                                 ([3.0, 0.0, 0.0], 0.0, 1e-6),
+                                                 ([4.0, -7.0, 2.0], 2.0, 1e-4),
+                                                 ([1.0, 0.5, 0.0], 20.0, 1e-5),
+                                                 ([3.0, 1.0, 0.0], 20.0, 2e-3)])
+def test_smear_quadrature_against_each_rows_own_integral(rate_deg, row_us, tol):
+    # Gauss-Legendre nodes over each star's exposure with the rows' first-order correction
+    # (sim.quadrature), and the midpoint fallback (20 us a row at 3 deg/s), against every
+    # row integrated over its own window; tolerances from the measured errors of each
+    # scheme (~0.03 (delta v / sigma)^2 of the peak, 1e-3 for the midpoint rule)
+    s = dataclasses.replace(Sensor(), row_readout_us=row_us)
+    rng = np.random.default_rng(8)  # seed 8: arbitrary star layout and fluxes
+    n = 6
+    x, y = rng.uniform(60, 960, n), rng.uniform(60, 960, n)
+    f = 10 ** rng.uniform(3, 6, n)
+    sc = Scene.from_pixels(x, y, sensor=s, exposure_s=0.05, flux_e_per_s=f,
+                           motion=AngularMotion.constant(np.radians(rate_deg)))
+    p = smear_paths(sc.stars.u_icrs, sc.attitude, sc.motion, s, exposure_s=0.05)
+    assert (p.w is not None) == (tol < 1e-3)
+    flux = f * 0.05
+    x0, y0, nx, ny = boxes(p, s.psf_sigma_px)
+    got, _, _ = draw_paths(p, flux, s.psf_sigma_px, exposure_s=0.05,
+                           row_time_s=row_us * 1e-6, cy_rows=s.cy_px)
+    ref = exact_rows(sc, s, flux, x0, y0, nx, ny)
+    peak = ref.max(axis=(1, 2))
+    assert np.all(np.abs(got - ref).max(axis=(1, 2)) <= tol * peak)
+    if p.w is not None:  # fewer nodes than the midpoint rule's sub-steps; 2x from 3 deg/s
+        R = (s.height_px - 1) / 2 * row_us * 1e-6
+        mid = sample_paths(sc.stars.u_icrs, sc.attitude, sc.motion, s, t_lo_s=-0.025 - R,
+                           t_hi_s=0.025 + R)
+        fewer = 2.0 if np.linalg.norm(rate_deg) >= 3 else 1.0
+        assert fewer * p.x_px.shape[1] <= mid.x_px.shape[1]
 
 
 def test_float32_tables_only_with_many_substeps():
