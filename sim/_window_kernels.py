@@ -300,7 +300,7 @@ def draw_pairs(stack, xT, yT, box, org, wi, si, scale, val, slope, J, gxd, gyd, 
         Pairs (window, star).
     scale : (n,) float64
         Factor of each star's y profiles (its electrons per sub-step; its
-        electrons with a rolling shutter).
+        electrons with a rolling shutter or Gauss-Legendre nodes).
     val, slope : (PHASES + 1, L >= 2 (J + N) + 1) float32
         Profile tables (see :func:`_profiles`).
     J : int

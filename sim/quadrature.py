@@ -9,7 +9,7 @@ rolling shutter, 5e-4 without).  Gauss-Legendre nodes converge exponentially for
 function: with ``1.3 L / sigma + 3`` of them (L the path's length in pixels, at most
 20 sigma of path per panel) a straight streak is within 1e-6 of its peak of the
 integral, measured for L / sigma from 0.25 to 32 and sigma 0.6, 0.98 and 2 px
-(13 nodes for that frame instead of 35 sub-steps).
+(14 nodes and the two ends for that frame instead of 35 sub-steps).
 
 The nodes are offsets from each star's *reference instant*: 0 with a global shutter;
 with a rolling shutter the read-out time of the star's row at mid-exposure, t_ref =
@@ -21,7 +21,8 @@ sigma)^2 of a spot's peak (v the star's speed in px/s; measured against the midp
 with 20,000 sub-steps: 4.8e-5 at delta v / sigma = 0.053, 2.7e-4 at 0.115, 4.4e-3 at
 0.38); where delta v / sigma would exceed :data:`MAX_SKEW` (a slow read-out and a fast
 star) the midpoint rule with exact row overlaps is used instead (:func:`use_gauss`).
-On the default sensor (2 us a row) that is beyond ~25 deg/s.
+On the default sensor (2 us a row) that is beyond ~16.5 deg/s at 50 ms (26 deg/s at 10 ms,
+12.5 deg/s at 100 ms).
 """
 
 from __future__ import annotations
@@ -57,8 +58,8 @@ def gauss_nodes(longest_px: float, sigma_px: float,
     q[0] = -T/2 and q[-1] = T/2 are the ends of the exposure, with weight 0 (for the
     rolling-shutter correction and the boxes' extent); between them the composite
     Gauss-Legendre nodes of ``ceil(L / (20 sigma))`` equal panels, ``ceil(1.3 L' /
-    sigma + 3)`` each (L' a panel's share of the path), in increasing time.  A static
-    path (L = 0) has one node at 0 between the ends.
+    sigma + 3)`` each (L' a panel's share of the path), in increasing time, at most
+    20,000 in all.  A static path (L = 0) has one node at 0 between the ends.
     """
     T = float(exposure_s)
     s = max(0.0, float(longest_px)) / float(sigma_px)
@@ -67,7 +68,9 @@ def gauss_nodes(longest_px: float, sigma_px: float,
     else:
         panels = max(1, math.ceil(s / PANEL_SIGMAS))
         n = math.ceil(NODES_PER_SIGMA * s / panels + EXTRA_NODES)
-        n = max(1, min(n, _MAX_NODES // panels))
+        if panels * n > _MAX_NODES:  # an extreme path: at most _MAX_NODES nodes in all
+            panels = min(panels, _MAX_NODES)
+            n = max(1, _MAX_NODES // panels)
     x, w = _legendre(n)
     edges = np.linspace(-T / 2, T / 2, panels + 1)
     mid, half = (edges[1:] + edges[:-1]) / 2, (edges[1:] - edges[:-1]) / 2
@@ -83,6 +86,8 @@ def use_gauss(longest_px: float, sigma_px: float, exposure_s: float, row_time_s:
     lie within ``MAX_SKEW`` sigma / v of read-out time of its reference row."""
     if row_time_s <= 0 or exposure_s <= 0:
         return True
-    v = max(0.0, float(longest_px)) / exposure_s      # px/s, an upper bound of the speed
+    # px/s: the speed at a constant rate; an accelerating star's mean speed (it may move up
+    # to ~2x faster at an end of its exposure, where the correction's error grows ~4x)
+    v = max(0.0, float(longest_px)) / exposure_s
     delta = (longest_px / 2 + 6 * sigma_px + 2) * row_time_s
     return delta * v <= MAX_SKEW * sigma_px

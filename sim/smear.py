@@ -350,7 +350,8 @@ def draw_paths(paths: Paths, flux_e: np.ndarray, sigma_px: float, *, exposure_s:
 
     With more than 4 sub-steps, each sub-step's x and y profiles come from
     the float32 tables of :func:`sim.profiles.profiles` (within ~1e-7 of a profile's
-    peak); static and slow paths (K <= 4) are evaluated directly in float64.
+    peak); static and slow paths (K <= 4; with Gauss-Legendre nodes, only static ones)
+    are evaluated directly in float64.
     The sum over sub-steps of the outer products is one float64 batched
     matrix product per chunk of stars (float32 accumulation over many
     sub-steps would add ~4e-7 of the peak).  A chunk holds about ``max_chunk``

@@ -11,7 +11,7 @@ nodes of :func:`sim.smear.smear_paths`, the tabulated pixel-integrated profiles 
 :mod:`sim.smear`), but evaluated only on the window pixels, by the compiled
 kernels of :mod:`sim._window_kernels`.  Every star whose path (ends and
 middle, grown by 6 sigma + 2 px) comes near a window is a candidate; its
-sub-step pixels are those of :func:`sim.smear.positions`.  For every
+pixels at the nodes are those of :func:`sim.smear.smear_paths`.  For every
 (star, window) pair whose spot box (+-6 sigma around the path, as in the
 full frame) meets the window, each sub-step's x and y profiles are taken
 over the columns and rows of the box inside the window (the very numbers of
@@ -154,11 +154,8 @@ def window_signal(scene: Scene, sensor: Sensor, org: np.ndarray, N: int, *,
 
     Candidates: the stars whose path (ends and middle, +- 6 sigma + 2 px)
     comes near a window.  Time nodes: the full frame's (:func:`sim.smear.smear_paths` of
-    the longest path of *all* the scene's stars, so that a window is the crop of a full
-    frame).  For a constant rate the path length is that of the start-middle-end
-    polyline (the paths are straight to ~1e-7, so the node count differs from the
-    33-point rule of :func:`sim.smear.longest_path_px` only if the count's rule is that
-    close to a whole number); otherwise the 33-point rule itself.
+    the longest 33-point path of *all* the scene's stars, :func:`sim.smear.longest_path_px`,
+    so that a window is the crop of a full frame).
     The truth is returned as a function (evaluated by :class:`WindowStack` on
     first access).
     """
@@ -181,9 +178,11 @@ def window_signal(scene: Scene, sensor: Sensor, org: np.ndarray, N: int, *,
                                  sensor.width_px, sensor.height_px, _CELL_PX)
     if not len(cand):
         return stack, empty_truth
-    if not motion.is_constant:
-        longest = longest_path_px(st.u_icrs, scene.attitude, motion, sensor, t_lo_s=t_lo,
-                                  t_hi_s=t_hi) or 0.0
+    # the longest path as the full frame measures it (33 points, all the scene's stars): the
+    # same scheme and node count (a curved path's 3-point polyline is shorter, and near
+    # sim.quadrature.MAX_SKEW the two could choose differently)
+    longest = longest_path_px(st.u_icrs, scene.attitude, motion, sensor, t_lo_s=t_lo,
+                              t_hi_s=t_hi) or 0.0
     u = st.u_icrs[cand]
     flux = star_rates(scene, sensor, cand) * T
     # the full frame's time quadrature (sim.smear.smear_paths) from the same longest path
@@ -229,8 +228,8 @@ def _draw(stack: np.ndarray, xT: np.ndarray, yT: np.ndarray, box: np.ndarray, fl
           cy_rows: float, w: np.ndarray | None = None, t_ref: np.ndarray | None = None) -> None:
     """Add into the windows ``wi`` of ``stack`` the spots of their stars ``si`` in their ``box``.
 
-    ``xT, yT`` (K, n): the stars' sub-step pixels at times ``t_s`` (steps of
-    ``dt_s``).  Profiles from the float32 tables of
+    ``xT, yT`` (K, n): the stars' pixels at the nodes ``t_s`` (midpoint sub-steps of
+    ``dt_s``, or with ``w`` Gauss-Legendre nodes about each star's ``t_ref``).  Profiles from the float32 tables of
     :func:`sim.profiles.profile_table`, or evaluated directly in float64 for
     paths of at most 4 sub-steps, as in the full frame
     (:func:`sim.smear.draw_paths`); the sums over the sub-steps are

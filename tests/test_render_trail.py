@@ -85,7 +85,7 @@ def test_three_models_agree_near_boresight_and_differ_with_roll_and_at_edge():
                                     **seg).draw(*box)
     peak = path.max()
     assert np.abs(eq4 - path).max() < 1e-3 * peak  # 4x4 Gauss-Legendre pixel quadrature
-    # midpoint-rule sub-steps (64 vs ~45) differ at the trail ends by ~h^2/24 f''
+    # eq (5)'s 64 midpoint-rule sub-steps differ at the trail ends by ~h^2/24 f''
     assert np.abs(eq5 - path).max() < 1e-3 * peak
     # with a boresight roll the true trail of an off-centre star is curved, sagitta
     # r (1 - cos h): 3e-3 px at 10 deg/s (r = 300 px, 50 ms; the chord model is within 0.5 %

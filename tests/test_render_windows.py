@@ -45,7 +45,8 @@ def _assert_crops(sc, s, centres, N, integrated=True):
     ([3.0, 0.0, 0.0], 0.0, 20),     # the bench case
     ([2.6, 1.5, 0.0], 0.0, 21),     # the sweeps' case: 30 deg axis
     ([2.0, -3.0, 6.0], 0.0, 31),    # roll about the boresight; N > 24: profiles in two runs
-    ([3.0, 1.0, 0.0], 20.0, 21),    # rolling shutter
+    ([3.0, 1.0, 0.0], 20.0, 21),    # a slow rolling shutter: midpoint sub-steps
+    ([3.0, 1.0, 0.0], 2.0, 21),     # the default one: Gauss-Legendre nodes about each row
     ([0.0, 0.0, 0.0], 0.0, 9),      # static: K = 1, direct float64 profiles
 ])
 def test_windows_are_crops_of_the_full_frame(rate_deg, row_us, N):
@@ -54,6 +55,20 @@ def test_windows_are_crops_of_the_full_frame(rate_deg, row_us, N):
     # windows on the stars, and off-centre ones that catch neighbours' edges and tails
     centres = np.r_[np.c_[x, y], np.c_[x + 9.0, y - 7.0], [[500.0, 500.0]]]
     _assert_crops(sc, s, centres, N)
+
+
+def test_windows_take_the_frames_scheme_at_the_fallback_threshold():
+    # a fast boresight roll curves the path of a corner star: its 3-point polyline is
+    # 0.0016 px shorter than the 33-point one, so at this rate (66.026 deg/s, found by
+    # bisecting sim.quadrature.use_gauss) the two lengths fall on either side of
+    # MAX_SKEW; both renderers must measure the same one (else 1.2e-5 of the peak apart)
+    s = Sensor()
+    m = AngularMotion.constant(np.radians([0.0, 0.0, 66.026]))
+    sc = Scene.from_pixels([1010.0], [1010.0], sensor=s, exposure_s=0.05,
+                           flux_e_per_s=[1e6], motion=m)
+    full = render(sc, s, ideal=True, effects=OFF).pixels.astype(float)
+    cx, cy = np.unravel_index(np.argmax(full), full.shape)[::-1]
+    _assert_crops(sc, s, [[min(cx, 1010.0), min(cy, 1010.0)]], 25)
 
 
 def test_point_sampled_and_jittered_windows_are_crops():
