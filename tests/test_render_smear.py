@@ -56,6 +56,18 @@ def direct_draw(paths, flux, sigma, exposure_s, integrated=True, row_time_s=0.0,
     return out, x0, y0
 
 
+def random_stars(rate_deg, row_us, *, seed, n, lo, hi, decades):
+    """The sensor (its row time ``row_us``), a 50 ms scene of ``n`` stars at random pixels in
+    [lo, hi) and fluxes over ``decades`` (e-/s), at a constant rate, and the fluxes."""
+    s = dataclasses.replace(Sensor(), row_readout_us=row_us)
+    rng = np.random.default_rng(seed)
+    x, y = rng.uniform(lo, hi, n), rng.uniform(lo, hi, n)
+    f = 10 ** rng.uniform(*decades, n)
+    sc = Scene.from_pixels(x, y, sensor=s, exposure_s=0.05, flux_e_per_s=f,
+                           motion=AngularMotion.constant(np.radians(rate_deg)))
+    return s, sc, f
+
+
 @pytest.mark.parametrize("integrated", [True, False])
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_profiles_match_direct_evaluation(integrated, dtype):
@@ -76,13 +88,8 @@ def test_profiles_match_direct_evaluation(integrated, dtype):
 @pytest.mark.parametrize("rate_deg,row_us", [([3.0, 0.0, 0.0], 0.0), ([2.0, -3.0, 6.0], 0.0),
                                              ([3.0, 1.0, 0.0], 20.0), ([0.0, 0.0, 0.0], 0.0)])
 def test_draw_paths_within_1e6_of_each_peak_of_direct_evaluation(rate_deg, row_us):
-    s = dataclasses.replace(Sensor(), row_readout_us=row_us)
-    rng = np.random.default_rng(6)  # seed 6: arbitrary star layout and fluxes
-    n = 60
-    x, y = rng.uniform(20, 1000, n), rng.uniform(20, 1000, n)
-    f = 10 ** rng.uniform(1, 6, n)
-    sc = Scene.from_pixels(x, y, sensor=s, exposure_s=0.05, flux_e_per_s=f,
-                           motion=AngularMotion.constant(np.radians(rate_deg)))
+    # seed 6: arbitrary star layout and fluxes
+    s, sc, f = random_stars(rate_deg, row_us, seed=6, n=60, lo=20, hi=1000, decades=(1, 6))
     tr = row_us * 1e-6
     R = (s.height_px - 1) / 2 * tr
     p = sample_paths(sc.stars.u_icrs, sc.attitude, sc.motion, s, t_lo_s=-0.025 - R,
@@ -130,13 +137,8 @@ def test_smear_quadrature_against_each_rows_own_integral(rate_deg, row_us, tol):
     # (sim.quadrature), and the midpoint fallback (20 us a row at 3 deg/s), against every
     # row integrated over its own window; tolerances from the measured errors of each
     # scheme (~0.03 (delta v / sigma)^2 of the peak, 1e-3 for the midpoint rule)
-    s = dataclasses.replace(Sensor(), row_readout_us=row_us)
-    rng = np.random.default_rng(8)  # seed 8: arbitrary star layout and fluxes
-    n = 6
-    x, y = rng.uniform(60, 960, n), rng.uniform(60, 960, n)
-    f = 10 ** rng.uniform(3, 6, n)
-    sc = Scene.from_pixels(x, y, sensor=s, exposure_s=0.05, flux_e_per_s=f,
-                           motion=AngularMotion.constant(np.radians(rate_deg)))
+    # seed 8: arbitrary star layout and fluxes
+    s, sc, f = random_stars(rate_deg, row_us, seed=8, n=6, lo=60, hi=960, decades=(3, 6))
     p = smear_paths(sc.stars.u_icrs, sc.attitude, sc.motion, s, exposure_s=0.05)
     assert (p.w is not None) == (tol < 1e-3)
     flux = f * 0.05
