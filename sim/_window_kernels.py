@@ -27,6 +27,7 @@ import numpy as np
 from numba import njit
 
 from .camera import rotated_pixels
+from .quadrature import node_weight
 
 _SQRT1_2 = 0.70710678118654752440
 
@@ -55,7 +56,7 @@ def origins_on_detector(c, N, W, H):
 
 @njit(cache=True, fastmath=False)
 def near_windows(uT, Cs, cam, reach, org, N, W, H, cell):
-    """The stars whose box can meet a window (a superset), and the longest path.
+    """The stars whose box can meet a window (a superset).
 
     Parameters
     ----------
@@ -77,9 +78,6 @@ def near_windows(uT, Cs, cam, reach, org, N, W, H, cell):
     -------
     index : (c,) int64
         The stars kept, increasing.
-    longest : float
-        Length of the longest polyline through a star's P pixels, over the
-        stars whose pixels are all finite (0 if none).
 
     A window covers the cells of its pixel area [x0 - 1/2, x0 + N - 1/2]; a
     star is kept when a cell of its box is covered (summed-area table of the
@@ -104,16 +102,10 @@ def near_windows(uT, Cs, cam, reach, org, N, W, H, cell):
             sat[j, i] += sat[j - 1, i] + sat[j, i - 1] - sat[j - 1, i - 1]
     out = np.empty(n, np.int64)
     c = 0
-    longest = 0.0
     for s in range(n):
         lox = hix = loy = hiy = np.nan
-        length = 0.0
-        pa = pb = 0.0
         for q in range(P):
             a, b = xs[q, s], ys[q, s]
-            if q:
-                length += math.sqrt((a - pa) * (a - pa) + (b - pb) * (b - pb))
-            pa, pb = a, b
             if math.isfinite(a) and math.isfinite(b):
                 if not lox <= a:  # also the first finite point (lox NaN)
                     lox = a
@@ -123,8 +115,6 @@ def near_windows(uT, Cs, cam, reach, org, N, W, H, cell):
                     loy = b
                 if not hiy >= b:
                     hiy = b
-        if math.isfinite(length):
-            longest = max(longest, length)
         if math.isnan(lox):
             continue
         # cell of a coordinate X: floor((X + 1/2) / cell), clipped to the grid (in float:
@@ -139,21 +129,18 @@ def near_windows(uT, Cs, cam, reach, org, N, W, H, cell):
         if sat[j1 + 1, i1 + 1] - sat[j0, i1 + 1] - sat[j1 + 1, i0] + sat[j0, i0] > 0:
             out[c] = s
             c += 1
-    return out[:c], longest
+    return out[:c]
 
 
 @njit(cache=True, fastmath=False)
-def window_pairs(uT, Cs, cam, flux, org, N, pad, slack, sigma, negligible):
+def window_pairs(xT, yT, flux, org, N, pad, slack, sigma, negligible):
     """The stars' sub-step pixels, their (window, star) pairs to draw, and the stars touching.
 
     Parameters
     ----------
-    uT : (3, n) float64
-        ICRS directions of the stars.
-    Cs : (K, 3, 3) float64
-        Attitudes at the sub-step centres.
-    cam : tuple
-        :func:`sim.camera.camera_constants`.
+    xT, yT : (K, n) float64
+        The stars' pixels at the time nodes (:func:`sim.smear.smear_paths`); a star with
+        one behind the camera (NaN) touches no window.
     flux : (n,) float64
         Electrons of each star over the exposure.
     org : (m, 2) int64
@@ -170,9 +157,7 @@ def window_pairs(uT, Cs, cam, flux, org, N, pad, slack, sigma, negligible):
     Returns
     -------
     xT, yT : (K, n) float64
-        Sub-step pixels (:func:`sim.camera.rotated_pixels`, the numbers of
-        :func:`sim.smear.positions`); a star with one behind the camera (NaN)
-        touches no window.
+        The same arrays.
     box : (4, n) float64
         Each star's box: first and last column, first and last row.
     wi, si : (p,) int64
@@ -185,16 +170,6 @@ def window_pairs(uT, Cs, cam, flux, org, N, pad, slack, sigma, negligible):
     in the window is at most Phi(-gap_x / sigma) Phi(-gap_y / sigma), the gaps
     from the path's bounding box to the window's pixel edges (less ``slack``).
     """
-    n = uT.shape[1]
-    K = Cs.shape[0]
-    xT, yT = np.empty((K, n)), np.empty((K, n))
-    rotated_pixels(uT, Cs, cam, xT, yT)
-    return pairs_at(xT, yT, flux, org, N, pad, slack, sigma, negligible)
-
-
-@njit(cache=True, fastmath=False)
-def pairs_at(xT, yT, flux, org, N, pad, slack, sigma, negligible):
-    """:func:`window_pairs` of given sub-step pixels ``xT, yT`` (K, n) (returned as they are)."""
     K, n = xT.shape
     m = org.shape[0]
     xlo, xhi = xT[0].copy(), xT[0].copy()
@@ -358,15 +333,9 @@ def draw_pairs(stack, xT, yT, box, org, wi, si, scale, val, slope, J, gxd, gyd, 
             _profiles(gy, d, K, nr, vf, sf, L, J, f, o, t)
         if gauss:
             for k in range(K):
-                wq = wk[k]
-                if row_time_s > 0 and (k == 0 or k == K - 1):
-                    sgn = -inv_T if k == 0 else inv_T
-                    for i in range(nr):
-                        dd = (np.float64(fy + r0 + i) - cy_rows) * row_time_s - tref[s]
-                        gy[k * nr + i] *= wq + sgn * dd
-                else:
-                    for i in range(nr):
-                        gy[k * nr + i] *= wq
+                for i in range(nr):
+                    gy[k * nr + i] *= node_weight(wk[k], k, K, fy + r0 + i, tref[s], inv_T,
+                                                  row_time_s, cy_rows)
         elif rolling:
             for k in range(K):
                 for i in range(nr):

@@ -31,8 +31,9 @@ import functools
 import math
 
 import numpy as np
+from numba import njit
 
-__all__ = ["gauss_nodes", "use_gauss", "MAX_SKEW"]
+__all__ = ["gauss_nodes", "use_gauss", "node_weight", "MAX_SKEW"]
 
 #: Gauss-Legendre nodes per sigma of path, plus this many (1e-6 of the peak, measured).
 NODES_PER_SIGMA, EXTRA_NODES = 1.3, 3
@@ -91,3 +92,16 @@ def use_gauss(longest_px: float, sigma_px: float, exposure_s: float, row_time_s:
     v = max(0.0, float(longest_px)) / exposure_s
     delta = (longest_px / 2 + 6 * sigma_px + 2) * row_time_s
     return delta * v <= MAX_SKEW * sigma_px
+
+
+@njit(inline="always")
+def node_weight(wk, k, K, row, t_ref, inv_T, row_time_s, cy_rows):
+    """Weight of node k (of K, base weight ``wk``) in detector row ``row`` of a star whose
+    reference instant is ``t_ref``: ``wk``, and with a rolling shutter on the two end nodes
+    the first-order correction of the row's window, -delta / T on the first and + delta / T
+    on the last, delta = (row - cy) row_time - t_ref.  The one formula of the full-frame
+    and the window kernels (:func:`sim.smear.draw_paths`, :mod:`sim._window_kernels`)."""
+    if row_time_s > 0 and (k == 0 or k == K - 1):
+        sgn = -inv_T if k == 0 else inv_T
+        return wk + sgn * ((np.float64(row) - cy_rows) * row_time_s - t_ref)
+    return wk

@@ -37,6 +37,7 @@ from .attitude import AngularMotion, propagate, rotated_row_major
 from .camera import camera_constants, pixel, project, project_rotated
 from .profiles import profile_table, table_row
 from .psf import pixel_gaussian
+from .quadrature import gauss_nodes, node_weight, use_gauss
 from .sensor import Sensor
 
 __all__ = ["Paths", "positions", "positions_each", "positions_about", "sample_paths",
@@ -236,8 +237,6 @@ def smear_paths(u_icrs: np.ndarray, C_mid: np.ndarray, motion: AngularMotion, se
     ``longest_px``: the longest path over that span (default :func:`longest_path_px`;
     None or 0 for a static frame).
     """
-    from .quadrature import gauss_nodes, use_gauss
-
     u = np.asarray(u_icrs, dtype=float).reshape(-1, 3)
     T = float(exposure_s)
     tr = sensor.row_readout_us * 1e-6
@@ -404,7 +403,7 @@ def draw_paths(paths: Paths, flux_e: np.ndarray, sigma_px: float, *, exposure_s:
             gx, gy = np.empty((m, K, nx)), np.empty((m, K, ny))
             _gauss_profiles(xv, xs, yv, ys, np.ascontiguousarray(x[sl] - x0[sl, None]),
                             np.ascontiguousarray(y[sl] - y0[sl, None]), w, t_ref[sl], inv_T,
-                            float(row_time_s), float(cy_rows), y0[sl], rolling, gx, gy)
+                            float(row_time_s), float(cy_rows), y0[sl], gx, gy)
         else:  # tabulated profiles, times the row weights, in one compiled pass
             m = sl.stop - sl.start
             gx, gy = np.empty((m, K, nx)), np.empty((m, K, ny))
@@ -458,26 +457,31 @@ def _weighted_profiles(xval, xslope, yval, yslope, dx, dy, t_s, half_dt, exposur
 def node_weights(w: np.ndarray, t_ref: np.ndarray, rows: np.ndarray, *, inv_T: float,
                  row_time_s: float, cy_rows: float) -> np.ndarray:
     """Weight (n, K, ny) of Gauss-Legendre node k in each row of star i's box (``rows``
-    (n, ny) absolute): ``w[k]``, and with a rolling shutter the first-order correction of
-    the row's window, -delta / T on the first node and + delta / T on the last, delta =
-    (row - cy) row_time - t_ref[i] (:mod:`sim.quadrature`; the operations of
-    :func:`_gauss_profiles`)."""
-    rows = np.asarray(rows, dtype=np.float64)
-    out = np.broadcast_to(np.asarray(w, float)[None, :, None],
-                          (rows.shape[0], len(w), rows.shape[1])).copy()
-    if row_time_s > 0:
-        d = (rows - cy_rows) * row_time_s - np.asarray(t_ref, float)[:, None]
-        out[:, 0] = w[0] + (-inv_T) * d
-        out[:, -1] = w[-1] + inv_T * d
+    (n, ny) absolute): :func:`sim.quadrature.node_weight`."""
+    rows = np.ascontiguousarray(rows, dtype=np.int64)
+    out = np.empty((rows.shape[0], len(w), rows.shape[1]))
+    _node_weights(np.ascontiguousarray(w, dtype=np.float64),
+                  np.ascontiguousarray(t_ref, dtype=np.float64), rows, float(inv_T),
+                  float(row_time_s), float(cy_rows), out)
     return out
 
 
 @njit(cache=True, fastmath=False)
+def _node_weights(w, t_ref, rows, inv_T, row_time_s, cy_rows, out):
+    K = w.shape[0]
+    for i in range(rows.shape[0]):
+        for k in range(K):
+            for r in range(rows.shape[1]):
+                out[i, k, r] = node_weight(w[k], k, K, rows[i, r], t_ref[i], inv_T,
+                                           row_time_s, cy_rows)
+
+
+@njit(cache=True, fastmath=False)
 def _gauss_profiles(xval, xslope, yval, yslope, dx, dy, w, t_ref, inv_T, row_time_s, cy_rows,
-                    y0, rolling, gx, gy):
+                    y0, gx, gy):
     """Compiled, for :func:`draw_paths`: gx, gy (m, K, nx | ny) float64 = the profiles of
-    :func:`profiles` (float32, widened), gy times the node weights of
-    :func:`node_weights` (the same float64 operations)."""
+    :func:`profiles` (float32, widened), gy times the node weights
+    (:func:`sim.quadrature.node_weight`)."""
     m, K = dx.shape
     ny = gy.shape[2]
     for i in range(m):
@@ -485,15 +489,9 @@ def _gauss_profiles(xval, xslope, yval, yslope, dx, dy, w, t_ref, inv_T, row_tim
             table_row(xval, xslope, dx[i, k], gx[i, k])
             o = gy[i, k]
             table_row(yval, yslope, dy[i, k], o)
-            wk = w[k]
-            if rolling and (k == 0 or k == K - 1):
-                sgn = -inv_T if k == 0 else inv_T
-                for r in range(ny):
-                    d = (np.float64(y0[i] + r) - cy_rows) * row_time_s - t_ref[i]
-                    o[r] = o[r] * (wk + sgn * d)
-            else:
-                for r in range(ny):
-                    o[r] = o[r] * wk
+            for r in range(ny):
+                o[r] = o[r] * node_weight(w[k], k, K, y0[i] + r, t_ref[i], inv_T, row_time_s,
+                                          cy_rows)
 
 
 def on_detector_max(patches: np.ndarray, x0: np.ndarray, y0: np.ndarray, *, width: int,

@@ -54,7 +54,6 @@ from ._window_kernels import (
     draw_pairs,
     near_windows,
     origins_on_detector,
-    pairs_at,
     window_pairs,
 )
 from .attitude import propagate
@@ -63,7 +62,6 @@ from .detector import detector_chain
 from .frame import empty_truth
 from .noise import DetectorEffects
 from .profiles import profile_table, table_reach_px
-from .quadrature import use_gauss
 from .render import _truth, normalize_rng, on_detector_peak, star_rates
 from .scene import Scene, scene_sensor
 from .sensor import Sensor
@@ -76,8 +74,6 @@ from .smear import (
     draw_paths,
     longest_path_px,
     smear_paths,
-    substep_count,
-    substep_times,
 )
 
 __all__ = ["WindowStack", "render_windows", "window_origins", "NEGLIGIBLE_E"]
@@ -173,42 +169,26 @@ def window_signal(scene: Scene, sensor: Sensor, org: np.ndarray, N: int, *,
     cam = camera_constants(sensor)
     sigma = sensor.psf_sigma_px
     Cs = propagate(scene.attitude, motion, np.array([t_lo, 0.0, t_hi]))
-    cand, longest = near_windows(np.ascontiguousarray(st.u_icrs.T, dtype=float), Cs, cam,
-                                 NSIGMA * sigma + 2.0, org, N,
-                                 sensor.width_px, sensor.height_px, _CELL_PX)
+    cand = near_windows(np.ascontiguousarray(st.u_icrs.T, dtype=float), Cs, cam,
+                        NSIGMA * sigma + 2.0, org, N, sensor.width_px, sensor.height_px,
+                        _CELL_PX)
     if not len(cand):
         return stack, empty_truth
-    # the longest path as the full frame measures it (33 points, all the scene's stars): the
-    # same scheme and node count (a curved path's 3-point polyline is shorter, and near
-    # sim.quadrature.MAX_SKEW the two could choose differently)
-    longest = longest_path_px(st.u_icrs, scene.attitude, motion, sensor, t_lo_s=t_lo,
-                              t_hi_s=t_hi) or 0.0
     u = st.u_icrs[cand]
     flux = star_rates(scene, sensor, cand) * T
-    # the full frame's time quadrature (sim.smear.smear_paths) from the same longest path
-    gauss = use_gauss(longest, sigma, T, tr)
-    if gauss:
-        paths = smear_paths(u, scene.attitude, motion, sensor, exposure_s=T, longest_px=longest)
-        t_s, dt_s, wk, tref = paths.t_s, 0.0, paths.w, paths.t_ref_s
-        if tref is None:
-            tref = np.zeros(len(u))
-        # each star's own box, as in the full frame: +-6 sigma around its nodes
-        xT, yT, box, wi, si, touch = pairs_at(
-            np.ascontiguousarray(paths.x_px.T), np.ascontiguousarray(paths.y_px.T), flux, org,
-            N, NSIGMA * sigma, 0.5 if integrated else 1.0, sigma, NEGLIGIBLE_E)
-    else:
-        K = substep_count(longest, sensor) if longest > 0 else 1
-        t_s, dt_s = substep_times(t_lo, t_hi, K)
-        wk, tref = None, None
-        xT, yT, box, wi, si, touch = window_pairs(
-            np.ascontiguousarray(u.T), propagate(scene.attitude, motion, t_s), cam, flux, org,
-            N, NSIGMA * sigma, 0.5 if integrated else 1.0, sigma, NEGLIGIBLE_E)
+    # the full frame's time quadrature, from the longest path as the full frame measures it
+    # (33 points, all the scene's stars): the same scheme and nodes
+    longest = longest_path_px(st.u_icrs, scene.attitude, motion, sensor, t_lo_s=t_lo,
+                              t_hi_s=t_hi) or 0.0
+    paths = smear_paths(u, scene.attitude, motion, sensor, exposure_s=T, longest_px=longest)
+    # each star's own box, as in the full frame: +-6 sigma around its nodes
+    xT, yT, box, wi, si, touch = window_pairs(
+        np.ascontiguousarray(paths.x_px.T), np.ascontiguousarray(paths.y_px.T), flux, org, N,
+        NSIGMA * sigma, 0.5 if integrated else 1.0, sigma, NEGLIGIBLE_E)
 
     def truth() -> np.ndarray:
         t = np.flatnonzero(touch)
-        sub = Paths(t_s=t_s, dt_s=dt_s, x_px=xT[:, t].T, y_px=yT[:, t].T, w=wk,
-                    t_ref_s=None if tref is None else tref[t])
-        patches, px0, py0 = draw_paths(sub, flux[t], sigma, exposure_s=T,
+        patches, px0, py0 = draw_paths(paths.select(t), flux[t], sigma, exposure_s=T,
                                        integrated=integrated, row_time_s=tr,
                                        cy_rows=sensor.cy_px)
         peak = on_detector_peak(patches, px0, py0, sensor)
@@ -216,37 +196,34 @@ def window_signal(scene: Scene, sensor: Sensor, org: np.ndarray, N: int, *,
         return _truth(scene, sensor, cand[t[lit]], u[t[lit]], flux[t[lit]], peak[lit])
 
     if len(wi):
-        _draw(stack, xT, yT, box, flux, wi, si, org, t_s=t_s, dt_s=dt_s, sigma=sigma,
-              exposure_s=T, integrated=integrated, row_time_s=tr, cy_rows=sensor.cy_px,
-              w=wk, t_ref=tref)
+        _draw(stack, xT, yT, box, flux, wi, si, org, paths, sigma=sigma, exposure_s=T,
+              integrated=integrated, row_time_s=tr, cy_rows=sensor.cy_px)
     return stack, truth
 
 
 def _draw(stack: np.ndarray, xT: np.ndarray, yT: np.ndarray, box: np.ndarray, flux: np.ndarray,
-          wi: np.ndarray, si: np.ndarray, org: np.ndarray, *, t_s: np.ndarray, dt_s: float,
-          sigma: float, exposure_s: float, integrated: bool, row_time_s: float,
-          cy_rows: float, w: np.ndarray | None = None, t_ref: np.ndarray | None = None) -> None:
+          wi: np.ndarray, si: np.ndarray, org: np.ndarray, paths: Paths, *, sigma: float,
+          exposure_s: float, integrated: bool, row_time_s: float, cy_rows: float) -> None:
     """Add into the windows ``wi`` of ``stack`` the spots of their stars ``si`` in their ``box``.
 
-    ``xT, yT`` (K, n): the stars' pixels at the nodes ``t_s`` (midpoint sub-steps of
-    ``dt_s``, or with ``w`` Gauss-Legendre nodes about each star's ``t_ref``).  Profiles from the float32 tables of
-    :func:`sim.profiles.profile_table`, or evaluated directly in float64 for
-    paths of at most 4 sub-steps, as in the full frame
-    (:func:`sim.smear.draw_paths`); the sums over the sub-steps are
-    :func:`sim._window_kernels.draw_pairs`.
+    ``xT, yT`` (K, n): the stars' pixels at the nodes of ``paths`` (midpoint sub-steps, or
+    Gauss-Legendre nodes about each star's reference instant).  Profiles from the float32
+    tables of :func:`sim.profiles.profile_table`, or evaluated directly in float64 for
+    paths of at most 4 nodes, as in the full frame (:func:`sim.smear.draw_paths`); the
+    sums over the nodes are :func:`sim._window_kernels.draw_pairs`.
     """
-    K = len(t_s)
+    K = xT.shape[0]
     N = stack.shape[1]
-    gauss = w is not None
+    gauss = paths.w is not None
     if gauss:  # Gauss-Legendre nodes: their weights (and the rows' corrections) in the kernel
         scale = flux
         rw = np.empty((0, K, N))
     elif row_time_s > 0:
         scale = flux
-        rw = _row_weights(org[:, 1, None] + np.arange(N), t_s, dt_s, exposure_s=exposure_s,
-                          row_time_s=row_time_s, cy_rows=cy_rows)
+        rw = _row_weights(org[:, 1, None] + np.arange(N), paths.t_s, paths.dt_s,
+                          exposure_s=exposure_s, row_time_s=row_time_s, cy_rows=cy_rows)
     else:
-        scale = flux * (dt_s / exposure_s if exposure_s > 0 else 1.0 / K)
+        scale = flux * (paths.dt_s / exposure_s if exposure_s > 0 else 1.0 / K)
         rw = np.empty((0, K, N))
     if K <= _DIRECT_MAX_SUBSTEPS:
         gxd = _direct_profiles(xT[:, si].T - org[wi, 0, None], N, sigma, integrated)
@@ -255,8 +232,9 @@ def _draw(stack: np.ndarray, xT: np.ndarray, yT: np.ndarray, box: np.ndarray, fl
         gxd = gyd = np.empty((0, K, N))
     J = table_reach_px(sigma)
     val, slope = profile_table(sigma, J + N + 1, integrated=integrated)
-    wk = np.ascontiguousarray(w, dtype=np.float64) if gauss else np.empty(0)
-    tref = np.ascontiguousarray(t_ref, dtype=np.float64) if gauss else np.empty(0)
+    wk = np.ascontiguousarray(paths.w, dtype=np.float64) if gauss else np.empty(0)
+    tref = (np.zeros(xT.shape[1]) if paths.t_ref_s is None
+            else np.ascontiguousarray(paths.t_ref_s, dtype=np.float64)) if gauss else np.empty(0)
     inv_T = 1.0 / exposure_s if exposure_s > 0 else 0.0
     draw_pairs(stack, xT, yT, box, org, wi, si, scale, val, slope, J, gxd, gyd, rw, wk, tref,
                inv_T, float(row_time_s), float(cy_rows))
